@@ -1,0 +1,82 @@
+"""Reward terms and terminations of the paper (eqs. 6-16, III-A-2-d), as pure functions.
+
+Which terms are on is a per-stage setting (Table II): R1 = dis + target,
+R2 = R1 + obs + col, R3 = R1 + rp, R = all five.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+TERMS = ("dis", "target", "obs", "col", "rp")
+PRESETS = {
+    "R1": ("dis", "target"),
+    "R2": ("dis", "target", "obs", "col"),
+    "R3": ("dis", "target", "rp"),
+    "R": TERMS,
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardConfig:
+    terms: tuple[str, ...] = TERMS
+    mu: float = 5.0  # eq. 9 magnification
+    w: float = 0.2  # eq. 6-7 distance bin (m)
+    r_goal: float = 1000.0  # eq. 10: 500 in the pose stage, 1000 in the image and point stages
+    goal_radius: float = 1.0
+    obs_far: float = 5.0  # eq. 11 band [collision_distance, obs_far)
+    obs_mu: float = 3.0
+    collision_distance: float = 0.8  # eq. 12 and the collision termination
+    r_collision: float = -200.0
+    rp_low_deg: float = 10.0  # eqs. 14-15
+    rp_high_deg: float = 20.0
+    overturn_deg: float = 30.0  # termination
+
+    def __post_init__(self):
+        unknown = set(self.terms) - set(TERMS)
+        if unknown:
+            raise ValueError(f"reward.terms: unknown term(s) {sorted(unknown)} (known: {TERMS})")
+
+
+def r_dis(d_now, d_prev, mu=5.0, w=0.2):
+    """eqs. 6-9: +mu per 0.2 m bin gained towards the goal, -mu per bin lost."""
+    d_sub = jnp.floor(d_now / w) - jnp.floor(d_prev / w)  # int() truncation; distances are >= 0
+    return jnp.where(d_sub < 0, mu * jnp.abs(d_sub), -mu * jnp.abs(d_sub))
+
+
+def r_target(d_now, r_goal=1000.0, radius=1.0):
+    return jnp.where(d_now < radius, r_goal, 0.0)
+
+
+def r_obs(d_obs, near=0.8, far=5.0, mu=3.0):
+    """eq. 11: -e^(5 - d_obs) / 3 inside [0.8, 5)."""
+    return jnp.where((d_obs >= near) & (d_obs < far), -jnp.exp(far - d_obs) / mu, 0.0)
+
+
+def r_col(d_obs, near=0.8, penalty=-200.0):
+    return jnp.where(d_obs < near, penalty, 0.0)
+
+
+def _tilt_penalty(angle_deg, low, high):
+    a = jnp.abs(angle_deg)
+    return jnp.where(a <= low, 0.0, jnp.where(a <= high, -2.0, -10.0))
+
+
+def r_rp(roll_deg, pitch_deg, low=10.0, high=20.0):
+    """eqs. 13-15: 0 / -2 / -10 each for roll and pitch."""
+    return _tilt_penalty(roll_deg, low, high) + _tilt_penalty(pitch_deg, low, high)
+
+
+def reward_terms(cfg: RewardConfig, d_now, d_prev, d_obs, roll_deg, pitch_deg):
+    """Every term (off terms read 0) and their sum, eq. 16."""
+    values = {
+        "dis": r_dis(d_now, d_prev, cfg.mu, cfg.w),
+        "target": r_target(d_now, cfg.r_goal, cfg.goal_radius),
+        "obs": r_obs(d_obs, cfg.collision_distance, cfg.obs_far, cfg.obs_mu),
+        "col": r_col(d_obs, cfg.collision_distance, cfg.r_collision),
+        "rp": r_rp(roll_deg, pitch_deg, cfg.rp_low_deg, cfg.rp_high_deg),
+    }
+    values = {k: (v if k in cfg.terms else jnp.zeros_like(v)) for k, v in values.items()}
+    return values, sum(values.values())

@@ -1,0 +1,372 @@
+"""The rough-terrain UGV environment: MJX physics, in-graph terrain, paper rewards.
+
+Playground-style: a small env object holding static configuration and the MJX model, and a
+frozen `State(data, obs, reward, done, metrics, info)` pytree. `reset(key)` and
+`step(state, action)` act on ONE env; batch them with `jax.vmap` (see `make_env` docstring).
+
+Per-env terrain: each env carries its own height field in `state.info["world"]`; the MJX
+model's `hfield_data` is replaced by it inside `step`, so under `vmap` the physics sees a
+batched height field at no extra cost.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from terranav_jax.env import model as vehicle
+from terranav_jax.env.rewards import RewardConfig, reward_terms
+from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
+from terranav_jax.env.terrain import World, generate
+from terranav_jax.env.world import BOX, height_at
+
+HISTORY = 10  # frames kept so that t-9, t-6, t-3, t can be read (eq. 5)
+FRAME_LAGS = (9, 6, 3, 0)  # earliest first, newest last
+CHASSIS_BOTTOM = -vehicle.CHASSIS_HALF[2]
+ANALYTIC_RANGE = 10.0  # d_obs reads this when no solid is near (like a depth camera's max range)
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveConfig:
+    """(v, w) command -> wheel velocity targets, with a yaw-rate loop.
+
+    Skid steering with Coulomb friction turns far less than the kinematic model says (the
+    wheels must scrub sideways), so, like a real UGV's base controller, the yaw rate is
+    closed-loop: w_eff = ff * w + kp * (w - w_meas) + ki * integral(w - w_meas).
+    """
+
+    ff: float = 2.0
+    kp: float = 2.0
+    ki: float = 4.0
+    integral_limit: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    model: vehicle.ModelSpec = vehicle.ModelSpec()
+    control_dt: float = 0.1
+    reward: RewardConfig = RewardConfig()
+    drive: DriveConfig = DriveConfig()
+    actions: tuple[tuple[float, float], ...] | None = None  # None: the lattice action set
+    auto_reset: bool = True
+    terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
+    sensors: Any = None  # a terranav_jax.env.sensors SensorConfig, or None for pose only
+
+    @property
+    def substeps(self) -> int:
+        n = round(self.control_dt / self.model.timestep)
+        if n < 1 or abs(n * self.model.timestep - self.control_dt) > 1e-9:
+            raise ValueError(
+                f"control_dt {self.control_dt} must be a multiple of model.timestep {self.model.timestep}"
+            )
+        return n
+
+
+@struct.dataclass
+class State:
+    data: mjx.Data
+    obs: dict
+    reward: jnp.ndarray
+    done: jnp.ndarray
+    metrics: dict
+    info: dict
+
+
+# ---------------------------------------------------------------- small pure helpers
+def quat_to_rpy(q):
+    """MuJoCo (w, x, y, z) quaternion -> roll, pitch, yaw (rad)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def quat_to_mat(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def wrap_angle(a):
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+def wheel_targets(cmd, yaw_rate, integral, drive: DriveConfig, dt):
+    """Wheel angular velocity targets (fl, rl, fr, rr) and the new yaw-error integral."""
+    v, w = cmd[0], cmd[1]
+    err = w - yaw_rate
+    integral = jnp.clip(integral + err * dt, -drive.integral_limit, drive.integral_limit)
+    w_eff = drive.ff * w + drive.kp * err + drive.ki * integral
+    half = 0.5 * vehicle.TRACK_WIDTH
+    left, right = v - w_eff * half, v + w_eff * half
+    return jnp.array([left, left, right, right]) / vehicle.WHEEL_RADIUS, integral
+
+
+def solid_distance(obstacles, point):
+    """2-D distance from `point` (x, y) to each obstacle's side surface (negative inside)."""
+    d = point[None, :] - obstacles.pos[:, :2]
+    c, s = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)
+    local = jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    q = jnp.abs(local) - obstacles.size[:, :2]
+    box = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=1) + jnp.minimum(jnp.max(q, axis=1), 0.0)
+    cyl = jnp.linalg.norm(d, axis=1) - obstacles.size[:, 0]
+    dist = jnp.where(obstacles.kind == BOX, box, cyl)
+    return jnp.where(obstacles.active, dist, jnp.inf)
+
+
+class UGVEnv:
+    """One rough-terrain navigation env. `reset`/`step` are pure; vmap them for a batch."""
+
+    def __init__(self, scenario: Scenario, config: EnvConfig = EnvConfig()):
+        self.scenario = scenario
+        self.config = config
+        self.params: ScenarioParams = to_params(scenario)
+        self.mj_model = vehicle.load_model(config.model)
+        self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
+        self._data0 = mjx.put_data(self.mj_model, mujoco.MjData(self.mj_model), impl="jax")
+        self._chassis_body = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
+        if config.actions is None:
+            from terranav_jax.actions import lattice_actions
+
+            actions = lattice_actions()
+        else:
+            actions = np.asarray(config.actions, np.float32)
+        self.actions = jnp.asarray(actions, jnp.float32)
+        self._n_sub = config.substeps
+        self._sense = None
+        if config.sensors is not None:
+            from terranav_jax.env import sensors
+
+            self._sense = sensors.make_sense_fn(config.sensors)
+
+    # ------------------------------------------------------------ sizes
+    @property
+    def num_actions(self) -> int:
+        return int(self.actions.shape[0])
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        sensed = () if self.config.sensors is None else tuple(self.config.sensors.modalities)
+        return ("pose",) + sensed
+
+    # ------------------------------------------------------------ reset
+    def reset(self, key, params: ScenarioParams | None = None) -> State:
+        params = self.params if params is None else params
+        k_world, k_next = jax.random.split(key)
+        world = generate(k_world, params, self.config.model, self.scenario.roughness.scales)
+        x, y, yaw = world.start[0], world.start[1], world.start[2]
+        ground = height_at(world.hf, x, y)
+        clearance = vehicle.WHEEL_RADIUS - (-0.08) + 0.03  # wheel bottom 3 cm above the ground
+        qpos = self._data0.qpos
+        qpos = qpos.at[:3].set(jnp.array([x, y, ground + clearance]))
+        qpos = qpos.at[3:7].set(jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
+        data = self._data0.replace(qpos=qpos, qvel=jnp.zeros_like(self._data0.qvel))
+        dist = jnp.linalg.norm(world.goal - world.start[:2])
+        zero = jnp.zeros((), jnp.float32)
+        info = {
+            "world": world,
+            "key": k_next,
+            "step": jnp.zeros((), jnp.int32),
+            "prev_dist": dist,
+            "yaw_integral": zero,
+            "travelled": zero,
+            "return": zero,
+            "params": params,
+            "pending": jnp.zeros((), bool),  # VecEnv: finished, waiting for a reset slot
+        }
+        frame = self._frame(data, world, k_next)
+        info["history"] = jax.tree.map(lambda a: jnp.repeat(a[None], HISTORY, axis=0), frame["stack"])
+        obs = self._observe(info["history"], info["step"], frame)
+        metrics = self._zero_metrics()
+        metrics["distance_to_goal"] = dist
+        return State(data=data, obs=obs, reward=zero, done=jnp.zeros((), bool), metrics=metrics, info=info)
+
+    def _zero_metrics(self):
+        z = jnp.zeros((), jnp.float32)
+        f = jnp.zeros((), bool)
+        return {
+            "success": f, "overturn": f, "collision": f, "timeout": f, "out_of_bounds": f,
+            "blowup": f, "strike": f, "episode_done": f, "valid": jnp.ones((), bool), "episode_return": z, "episode_length": z,
+            "travelled": z, "speed": z, "distance_to_goal": z, "d_obs": z,
+            "r_dis": z, "r_target": z, "r_obs": z, "r_col": z, "r_rp": z,
+        }
+
+    # ------------------------------------------------------------ observation
+    def _frame(self, data, world: World, key):
+        """Everything observed at one instant: the pose vector and any sensor images."""
+        pos, quat = data.qpos[:3], data.qpos[3:7]
+        roll, pitch, yaw = quat_to_rpy(quat)
+        rot = quat_to_mat(quat)
+        to_goal = world.goal - pos[:2]
+        d = jnp.linalg.norm(to_goal)
+        theta = wrap_angle(jnp.arctan2(to_goal[1], to_goal[0]) - yaw)
+        v = (rot.T @ data.qvel[:3])[0]  # forward speed in the body frame
+        w = data.qvel[5]  # free-joint angular velocity is in the body frame
+        stack = {"pose": jnp.array([d, theta, v, w], jnp.float32)}
+        current = {}
+        d_obs = self._analytic_obstacle_distance(world, pos, yaw)
+        if self._sense is not None:
+            sensed = self._sense(world, pos, rot, key)
+            d_obs = sensed.pop("d_obs", d_obs)
+            for k, val in sensed.items():
+                (stack if k == "depth" else current)[k] = val
+        return {"stack": stack, "current": current, "d_obs": d_obs, "roll": roll, "pitch": pitch,
+                "yaw": yaw, "dist": d, "speed": v, "rot": rot, "pos": pos}
+
+    def _analytic_obstacle_distance(self, world: World, pos, yaw):
+        """d_obs without a camera: distance from the vehicle's nose to the nearest solid ahead.
+
+        Solids within +-60 degrees of the heading count (the camera's view); any solid within
+        the chassis footprint counts whatever its bearing.
+        """
+        nose = pos[:2] + (vehicle.CHASSIS_HALF[0] + 0.02) * jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
+        ahead = solid_distance(world.obstacles, nose)
+        rel = world.obstacles.pos[:, :2] - pos[:2]
+        bearing = jnp.abs(wrap_angle(jnp.arctan2(rel[:, 1], rel[:, 0]) - yaw))
+        ahead = jnp.where(bearing < jnp.deg2rad(60.0), ahead, jnp.inf)
+        body = solid_distance(world.obstacles, pos[:2]) - vehicle.CHASSIS_HALF[1]
+        body = jnp.where(body < 0.0, 0.0, jnp.inf)
+        return jnp.minimum(jnp.minimum(jnp.min(ahead), jnp.min(body)), ANALYTIC_RANGE).astype(jnp.float32)
+
+    def _observe(self, history, step, frame):
+        idx = (step - jnp.array(FRAME_LAGS)) % HISTORY
+        obs = {k: v[idx] for k, v in history.items()}
+        obs.update(frame["current"])
+        return obs
+
+    # ------------------------------------------------------------ step
+    def command(self, action):
+        """An int action indexes the action set; a float (2,) action is (v, w) directly."""
+        action = jnp.asarray(action)
+        if jnp.issubdtype(action.dtype, jnp.integer):
+            return self.actions[action]
+        return jnp.clip(action.astype(jnp.float32), jnp.array([0.0, -1.0]), jnp.array([1.0, 1.0]))
+
+    def physics(self, data, hfield_data, cmd, yaw_integral):
+        """control_dt of physics: substeps of MJX with the yaw-rate loop, in a lax.scan."""
+        model = self.mjx_model.replace(hfield_data=hfield_data)
+        dt = self.config.model.timestep
+
+        def substep(carry, _):
+            d, integ = carry
+            ctrl, integ = wheel_targets(cmd, d.qvel[5], integ, self.config.drive, dt)
+            d = mjx.step(model, d.replace(ctrl=ctrl))
+            return (d, integ), None
+
+        (data, yaw_integral), _ = jax.lax.scan(substep, (data, yaw_integral), None, length=self._n_sub)
+        return data, yaw_integral
+
+    def step(self, state: State, action) -> State:
+        """One control period; with `config.auto_reset`, a done env comes back freshly reset
+        (its reward, done and metrics are those of the finished step)."""
+        new = self.transition(state, action)
+        if self.config.auto_reset:
+            fresh = self.reset(new.info["key"], new.info["params"])
+            fresh = fresh.replace(metrics=new.metrics, reward=new.reward, done=new.done)
+            new = jax.tree.map(lambda a, b: jnp.where(new.done, a, b), fresh, new)
+        return new
+
+    def transition(self, state: State, action) -> State:
+        """One control period without any reset."""
+        info = state.info
+        world: World = info["world"]
+        cmd = self.command(action)
+        hdata = (world.hf.z / world.hf.z_max).ravel()
+        data, integ = self.physics(state.data, hdata, cmd, info["yaw_integral"])
+        blowup = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        # A blown-up env keeps its last good state for the observation; it is reset below.
+        data = jax.tree.map(lambda new, old: jnp.where(blowup, old, new), data, state.data)
+        key, k_sense = jax.random.split(info["key"])
+        frame = self._frame(data, world, k_sense)
+        step = info["step"] + 1
+        history = jax.tree.map(lambda h, f: h.at[step % HISTORY].set(f), info["history"], frame["stack"])
+        obs = self._observe(history, step, frame)
+
+        rcfg = self.config.reward
+        roll_deg, pitch_deg = jnp.rad2deg(frame["roll"]), jnp.rad2deg(frame["pitch"])
+        terms, reward = reward_terms(rcfg, frame["dist"], info["prev_dist"], frame["d_obs"], roll_deg, pitch_deg)
+        reward = jnp.where(blowup, 0.0, reward).astype(jnp.float32)
+
+        strike = self._chassis_strike(world, frame["pos"], frame["rot"])
+        success = frame["dist"] < rcfg.goal_radius
+        overturn = (jnp.abs(roll_deg) > rcfg.overturn_deg) | (jnp.abs(pitch_deg) > rcfg.overturn_deg)
+        collision = frame["d_obs"] < rcfg.collision_distance
+        if self.config.terminate_on_strike:
+            collision = collision | strike
+        spec = self.config.model
+        margin = 0.5
+        out = (jnp.abs(frame["pos"][0]) > spec.half_x - margin) | (jnp.abs(frame["pos"][1]) > spec.half_y - margin)
+        timeout = step >= info["params"].max_steps
+        # One cause per episode, in this order of precedence.
+        success = success & ~blowup
+        overturn = overturn & ~success & ~blowup
+        collision = collision & ~success & ~overturn & ~blowup
+        out = out & ~success & ~overturn & ~collision & ~blowup
+        done = blowup | success | overturn | collision | out | timeout
+        timeout = timeout & ~(blowup | success | overturn | collision | out)
+
+        moved = jnp.linalg.norm(data.qpos[:2] - state.data.qpos[:2])
+        travelled = info["travelled"] + moved
+        ep_return = info["return"] + reward
+        metrics = {
+            "success": success, "overturn": overturn, "collision": collision, "timeout": timeout,
+            "out_of_bounds": out, "blowup": blowup, "strike": strike, "episode_done": done,
+            "valid": jnp.ones((), bool),
+            "episode_return": ep_return, "episode_length": step.astype(jnp.float32),
+            "travelled": travelled, "speed": frame["speed"], "distance_to_goal": frame["dist"],
+            "d_obs": frame["d_obs"], **{f"r_{k}": v.astype(jnp.float32) for k, v in terms.items()},
+        }
+        info = dict(info, key=key, step=step, prev_dist=frame["dist"], yaw_integral=integ,
+                    travelled=travelled, history=history)
+        info["return"] = ep_return
+        return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
+
+    def _chassis_strike(self, world: World, pos, rot):
+        """True when the terrain reaches the chassis underside (bellying, nose or tail strike)."""
+        hx, hy = vehicle.CHASSIS_HALF[0], vehicle.CHASSIS_HALF[1]
+        xs = jnp.array([-hx, 0.0, hx])
+        ys = jnp.array([-hy, 0.0, hy])
+        local = jnp.stack(jnp.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+        local = jnp.concatenate([local, jnp.full((local.shape[0], 1), CHASSIS_BOTTOM)], axis=1)
+        world_pts = pos + local @ rot.T
+        ground = jax.vmap(lambda p: height_at(world.hf, p[0], p[1]))(world_pts)
+        return jnp.any(ground > world_pts[:, 2])
+
+    # ------------------------------------------------------------ native MuJoCo
+    def to_mujoco(self, state: State):
+        """One unbatched state -> native (MjModel, MjData) of the same world, after mj_forward."""
+        world: World = jax.device_get(state.info["world"])
+        if np.ndim(world.hf.z) != 2:
+            raise ValueError("to_mujoco takes one unbatched state; index the batch first")
+        m = vehicle.load_model(self.config.model)
+        vehicle.write_world(m, world.hf, world.obstacles)
+        goal_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "goal")
+        gz = float(height_at(world.hf, world.goal[0], world.goal[1]))
+        m.site_pos[goal_site] = (float(world.goal[0]), float(world.goal[1]), gz + 0.3)
+        d = mujoco.MjData(m)
+        d.qpos[:] = np.asarray(state.data.qpos, np.float64)
+        d.qvel[:] = np.asarray(state.data.qvel, np.float64)
+        d.ctrl[:] = np.asarray(state.data.ctrl, np.float64)
+        d.time = float(state.data.time)
+        mujoco.mj_forward(m, d)
+        return m, d
+
+    def native_step(self, m, d, cmd, yaw_integral: float = 0.0) -> float:
+        """One control period of native mj_step with the same drive loop (the MJX oracle)."""
+        dt = m.opt.timestep
+        for _ in range(self._n_sub):
+            ctrl, yaw_integral = wheel_targets(np.asarray(cmd), d.qvel[5], yaw_integral, self.config.drive, dt)
+            d.ctrl[:] = np.asarray(ctrl, np.float64)
+            mujoco.mj_step(m, d)
+        return float(yaw_integral)
