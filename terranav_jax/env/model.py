@@ -41,8 +41,8 @@ class ModelSpec:
     iterations: int = 4
     ls_iterations: int = 6
     fovy_deg: float = 60.0
-    kv: float = 4.0
-    max_torque: float = 12.0
+    kv: float = 10.0  # wheel velocity servo gain (N m per rad/s)
+    max_torque: float = 30.0  # N m per wheel
 
     @property
     def n_obstacles(self) -> int:

@@ -35,16 +35,20 @@ ANALYTIC_RANGE = 10.0  # d_obs reads this when no solid is near (like a depth ca
 
 @dataclasses.dataclass(frozen=True)
 class DriveConfig:
-    """(v, w) command -> wheel velocity targets, with a yaw-rate loop.
+    """(v, w) command -> wheel velocity targets, with yaw-rate and speed loops.
 
     Skid steering with Coulomb friction turns far less than the kinematic model says (the
-    wheels must scrub sideways), so, like a real UGV's base controller, the yaw rate is
-    closed-loop: w_eff = ff * w + kp * (w - w_meas) + ki * integral(w - w_meas).
+    wheels must scrub sideways) and loses speed while turning, so, like a real UGV's base
+    controller, both are closed-loop (PI on the measured body-frame rates):
+    w_eff = ff * w + kp * e_w + ki * int(e_w) and v_eff = v + v_kp * e_v + v_ki * int(e_v).
+    Gains were tuned on flat ground with native MuJoCo (see README: vehicle).
     """
 
     ff: float = 2.0
     kp: float = 2.0
     ki: float = 4.0
+    v_kp: float = 1.0
+    v_ki: float = 2.0
     integral_limit: float = 1.0
 
 
@@ -102,15 +106,21 @@ def wrap_angle(a):
     return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
-def wheel_targets(cmd, yaw_rate, integral, drive: DriveConfig, dt):
-    """Wheel angular velocity targets (fl, rl, fr, rr) and the new yaw-error integral."""
+def wheel_targets(cmd, speed, yaw_rate, integral, drive: DriveConfig, dt):
+    """Wheel angular velocity targets (fl, rl, fr, rr) and the new (v, w) error integrals."""
     v, w = cmd[0], cmd[1]
-    err = w - yaw_rate
+    err = jnp.stack([v - speed, w - yaw_rate])
     integral = jnp.clip(integral + err * dt, -drive.integral_limit, drive.integral_limit)
-    w_eff = drive.ff * w + drive.kp * err + drive.ki * integral
+    w_eff = drive.ff * w + drive.kp * err[1] + drive.ki * integral[1]
+    v_eff = v + drive.v_kp * err[0] + drive.v_ki * integral[0]
     half = 0.5 * vehicle.TRACK_WIDTH
-    left, right = v - w_eff * half, v + w_eff * half
+    left, right = v_eff - w_eff * half, v_eff + w_eff * half
     return jnp.array([left, left, right, right]) / vehicle.WHEEL_RADIUS, integral
+
+
+def body_rates(qpos, qvel):
+    """Forward speed (body x) and yaw rate (body z) of the free-floating chassis."""
+    return (quat_to_mat(qpos[3:7]).T @ qvel[:3])[0], qvel[5]
 
 
 def solid_distance(obstacles, point):
@@ -179,7 +189,7 @@ class UGVEnv:
             "key": k_next,
             "step": jnp.zeros((), jnp.int32),
             "prev_dist": dist,
-            "yaw_integral": zero,
+            "drive_integral": jnp.zeros((2,), jnp.float32),  # (speed, yaw-rate) PI integrals
             "travelled": zero,
             "return": zero,
             "params": params,
@@ -253,19 +263,20 @@ class UGVEnv:
             return self.actions[action]
         return jnp.clip(action.astype(jnp.float32), jnp.array([0.0, -1.0]), jnp.array([1.0, 1.0]))
 
-    def physics(self, data, hfield_data, cmd, yaw_integral):
+    def physics(self, data, hfield_data, cmd, integral):
         """control_dt of physics: substeps of MJX with the yaw-rate loop, in a lax.scan."""
         model = self.mjx_model.replace(hfield_data=hfield_data)
         dt = self.config.model.timestep
 
         def substep(carry, _):
             d, integ = carry
-            ctrl, integ = wheel_targets(cmd, d.qvel[5], integ, self.config.drive, dt)
+            speed, yaw_rate = body_rates(d.qpos, d.qvel)
+            ctrl, integ = wheel_targets(cmd, speed, yaw_rate, integ, self.config.drive, dt)
             d = mjx.step(model, d.replace(ctrl=ctrl))
             return (d, integ), None
 
-        (data, yaw_integral), _ = jax.lax.scan(substep, (data, yaw_integral), None, length=self._n_sub)
-        return data, yaw_integral
+        (data, integral), _ = jax.lax.scan(substep, (data, integral), None, length=self._n_sub)
+        return data, integral
 
     def step(self, state: State, action) -> State:
         """One control period; with `config.auto_reset`, a done env comes back freshly reset
@@ -283,7 +294,7 @@ class UGVEnv:
         world: World = info["world"]
         cmd = self.command(action)
         hdata = (world.hf.z / world.hf.z_max).ravel()
-        data, integ = self.physics(state.data, hdata, cmd, info["yaw_integral"])
+        data, integ = self.physics(state.data, hdata, cmd, info["drive_integral"])
         blowup = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
         # A blown-up env keeps its last good state for the observation; it is reset below.
         data = jax.tree.map(lambda new, old: jnp.where(blowup, old, new), data, state.data)
@@ -327,7 +338,7 @@ class UGVEnv:
             "travelled": travelled, "speed": frame["speed"], "distance_to_goal": frame["dist"],
             "d_obs": frame["d_obs"], **{f"r_{k}": v.astype(jnp.float32) for k, v in terms.items()},
         }
-        info = dict(info, key=key, step=step, prev_dist=frame["dist"], yaw_integral=integ,
+        info = dict(info, key=key, step=step, prev_dist=frame["dist"], drive_integral=integ,
                     travelled=travelled, history=history)
         info["return"] = ep_return
         return State(data=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
@@ -362,11 +373,13 @@ class UGVEnv:
         mujoco.mj_forward(m, d)
         return m, d
 
-    def native_step(self, m, d, cmd, yaw_integral: float = 0.0) -> float:
-        """One control period of native mj_step with the same drive loop (the MJX oracle)."""
+    def native_step(self, m, d, cmd, integral=(0.0, 0.0)) -> np.ndarray:
+        """One control period of native mj_step with the same drive loops (the MJX oracle)."""
         dt = m.opt.timestep
+        integral = np.asarray(integral, np.float64)
         for _ in range(self._n_sub):
-            ctrl, yaw_integral = wheel_targets(np.asarray(cmd), d.qvel[5], yaw_integral, self.config.drive, dt)
+            speed, yaw_rate = body_rates(d.qpos, d.qvel)
+            ctrl, integral = wheel_targets(np.asarray(cmd), speed, yaw_rate, integral, self.config.drive, dt)
             d.ctrl[:] = np.asarray(ctrl, np.float64)
             mujoco.mj_step(m, d)
-        return float(yaw_integral)
+        return np.asarray(integral)

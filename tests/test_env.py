@@ -1,0 +1,196 @@
+"""The MJX UGV environment: API, physics against native MuJoCo, rewards, terminations."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from terranav_jax.env import make_env
+from terranav_jax.env import rewards as R
+from terranav_jax.env.vec import VecEnv
+
+N = 4  # one batch size for every compiled batched function in this file
+
+
+@pytest.fixture(scope="module")
+def flat_env():
+    return make_env("flat_open", config=None)
+
+
+@pytest.fixture(scope="module")
+def flat_step(flat_env):
+    return jax.jit(flat_env.transition)
+
+
+@pytest.fixture(scope="module")
+def rugged_env():
+    return make_env("rugged_obstacle")
+
+
+def _drive(env, step, state, cmd, seconds):
+    traj = []
+    for _ in range(int(round(seconds / env.config.control_dt))):
+        state = step(state, jnp.asarray(cmd, jnp.float32))
+        traj.append(state)
+    return state, traj
+
+
+# ---------------------------------------------------------------- API
+def test_reset_and_step_shapes_under_jit_and_vmap(rugged_env):
+    venv = VecEnv(rugged_env, N)
+    reset = jax.jit(venv.reset)
+    step = jax.jit(chex.assert_max_traces(venv.step, n=1))
+    state = reset(jax.random.PRNGKey(0))
+    chex.assert_shape(state.obs["pose"], (N, 4, 4))
+    chex.assert_type(state.obs["pose"], jnp.float32)
+    actions = jnp.zeros((N,), jnp.int32)
+    for _ in range(3):
+        state = step(state, actions)
+    chex.assert_shape([state.reward, state.done], (N,))
+    chex.assert_type(state.reward, jnp.float32)
+    assert state.done.dtype == jnp.bool_
+    for key in ("success", "overturn", "collision", "travelled", "speed", "valid"):
+        chex.assert_shape(state.metrics[key], (N,))
+    assert bool(jnp.all(jnp.isfinite(state.reward)))
+    assert float(state.metrics["travelled"].max()) > 0.0
+
+
+# ---------------------------------------------------------------- vehicle tracking
+def test_full_speed_command_reaches_point_nine_within_one_second(flat_env, flat_step):
+    state = flat_env.reset(jax.random.PRNGKey(1))
+    state, _ = _drive(flat_env, flat_step, state, (1.0, 0.0), 1.0)
+    assert float(state.obs["pose"][-1, 2]) >= 0.9
+
+
+def test_half_speed_half_turn_circles_with_radius_one_metre(flat_env, flat_step):
+    state = flat_env.reset(jax.random.PRNGKey(2))
+    state, traj = _drive(flat_env, flat_step, state, (0.5, 0.5), 16.0)
+    xy = np.array([np.asarray(s.data.qpos[:2]) for s in traj[30:]])  # after the transient
+    # Least-squares circle fit: x^2 + y^2 = 2ax + 2by + c.
+    A = np.column_stack([2 * xy[:, 0], 2 * xy[:, 1], np.ones(len(xy))])
+    a, b, c = np.linalg.lstsq(A, (xy**2).sum(1), rcond=None)[0]
+    radius = np.sqrt(c + a * a + b * b)
+    assert 0.8 <= radius <= 1.2, radius
+
+
+# ---------------------------------------------------------------- against native MuJoCo
+def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env):
+    env = rugged_env
+    step = jax.jit(env.transition)
+    state = env.reset(jax.random.PRNGKey(3))
+    m, d = env.to_mujoco(state)
+    assert np.allclose(d.qpos, np.asarray(state.data.qpos), atol=1e-6)
+    cmd = np.array([0.8, 0.2], np.float32)
+    integral = np.asarray(state.info["drive_integral"])
+    for _ in range(20):  # 2 s
+        state = step(state, jnp.asarray(cmd))
+        integral = env.native_step(m, d, cmd, integral)
+    gap = np.linalg.norm(np.asarray(state.data.qpos[:3]) - d.qpos[:3])
+    assert gap < 0.05, gap
+    assert np.linalg.norm(d.qpos[:2] - np.asarray(env.to_mujoco(env.reset(jax.random.PRNGKey(3)))[1].qpos[:2])) > 0.5
+
+
+def test_to_mujoco_writes_terrain_and_obstacles(rugged_env):
+    state = rugged_env.reset(jax.random.PRNGKey(4))
+    m, d = rugged_env.to_mujoco(state)
+    world = state.info["world"]
+    # A vertical ray onto the terrain away from obstacles hits the generated surface.
+    from terranav_jax.env.world import height_at
+
+    geomid = np.zeros(1, np.int32)
+    for x, y in [(3.3, -2.1), (-7.7, 5.4), (0.1, 0.2)]:
+        dist = mujoco.mj_ray(m, d, np.array([x, y, 10.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+        if m.geom_type[geomid[0]] == mujoco.mjtGeom.mjGEOM_HFIELD:
+            assert abs((10.0 - dist) - float(height_at(world.hf, x, y))) < 1e-3
+    active = np.asarray(world.obstacles.active)
+    assert active.any()
+    gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{int(np.argmax(active))}")
+    np.testing.assert_allclose(m.geom_pos[gid], np.asarray(world.obstacles.pos[np.argmax(active)]), atol=1e-5)
+
+
+# ---------------------------------------------------------------- rewards, by hand
+def test_r_dis_by_hand():
+    # 10.05 m -> 9.85 m crosses one 0.2 m bin towards the goal: +5.
+    assert float(R.r_dis(9.85, 10.05)) == pytest.approx(5.0)
+    # Moving away by two bins: -10. No bin crossed: 0.
+    assert float(R.r_dis(10.45, 10.05)) == pytest.approx(-10.0)
+    assert float(R.r_dis(10.01, 10.05)) == pytest.approx(0.0)
+
+
+def test_r_target_obs_col_rp_by_hand():
+    assert float(R.r_target(0.99, 500.0)) == 500.0 and float(R.r_target(1.01, 500.0)) == 0.0
+    assert float(R.r_obs(2.0)) == pytest.approx(-np.exp(3.0) / 3.0)
+    assert float(R.r_obs(0.8)) == pytest.approx(-np.exp(4.2) / 3.0)
+    assert float(R.r_obs(5.0)) == 0.0 and float(R.r_obs(0.79)) == 0.0
+    assert float(R.r_col(0.79)) == -200.0 and float(R.r_col(0.8)) == 0.0
+    assert float(R.r_rp(10.0, -10.0)) == 0.0
+    assert float(R.r_rp(15.0, 0.0)) == -2.0
+    assert float(R.r_rp(-25.0, 20.0)) == -12.0
+    assert float(R.r_rp(21.0, -21.0)) == -20.0
+
+
+def test_stage_reward_presets_switch_terms_off():
+    cfg = R.RewardConfig(terms=R.PRESETS["R1"], r_goal=500.0)
+    terms, total = R.reward_terms(cfg, jnp.float32(0.5), jnp.float32(0.9), jnp.float32(0.5),
+                                  jnp.float32(25.0), jnp.float32(0.0))
+    assert float(terms["col"]) == 0.0 and float(terms["rp"]) == 0.0
+    assert float(total) == pytest.approx(500.0 + 10.0)
+    with pytest.raises(ValueError, match="unknown term"):
+        R.RewardConfig(terms=("dis", "speed"))
+
+
+# ---------------------------------------------------------------- terminations
+def test_goal_reached_terminates_with_success(flat_env, flat_step):
+    state = flat_env.reset(jax.random.PRNGKey(5))
+    world = state.info["world"]
+    # Teleport next to the goal, facing it.
+    goal = world.goal
+    qpos = state.data.qpos.at[:2].set(goal - jnp.array([0.5, 0.0]))
+    qpos = qpos.at[3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+    state = state.replace(data=state.data.replace(qpos=qpos))
+    state = flat_step(state, jnp.array([0.5, 0.0]))
+    assert bool(state.done) and bool(state.metrics["success"])
+    assert float(state.reward) >= float(flat_env.config.reward.r_goal)
+
+
+def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
+    state = flat_env.reset(jax.random.PRNGKey(6))
+    # Overturn: lay the chassis on its side (roll 90 degrees).
+    q = jnp.array([np.cos(np.deg2rad(45)), np.sin(np.deg2rad(45)), 0.0, 0.0])
+    tilted = state.replace(data=state.data.replace(qpos=state.data.qpos.at[3:7].set(q)))
+    out = flat_step(tilted, jnp.array([0.0, 0.0]))
+    assert bool(out.done) and bool(out.metrics["overturn"])
+    # Collision: put a pillar 0.5 m ahead of the nose.
+    obst = state.info["world"].obstacles
+    pos = state.data.qpos[:3]
+    yaw = state.info["world"].start[2]
+    ahead = pos[:2] + 1.2 * jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
+    obst = obst.replace(pos=obst.pos.at[0].set(jnp.array([ahead[0], ahead[1], pos[2]])),
+                        active=obst.active.at[0].set(True), size=obst.size.at[0].set(jnp.array([0.2, 0.2, 1.0])))
+    world = state.info["world"].replace(obstacles=obst)
+    blocked = state.replace(info={**state.info, "world": world})
+    out = flat_step(blocked, jnp.array([0.0, 0.0]))
+    assert bool(out.done) and bool(out.metrics["collision"])
+    assert float(out.metrics["d_obs"]) < 0.8 and float(out.reward) <= -200.0 + 1e-3
+    # Blow-up: a NaN velocity ends the episode with a flag and never reaches the reward.
+    broken = state.replace(data=state.data.replace(qvel=state.data.qvel.at[0].set(jnp.nan)))
+    out = flat_step(broken, jnp.array([0.5, 0.0]))
+    assert bool(out.done) and bool(out.metrics["blowup"]) and np.isfinite(float(out.reward))
+    assert bool(jnp.all(jnp.isfinite(out.data.qpos)))
+    # Timeout at max_steps.
+    late = state.replace(info={**state.info, "step": jnp.int32(flat_env.scenario.max_steps - 1)})
+    out = flat_step(late, jnp.array([0.0, 0.0]))
+    assert bool(out.done) and bool(out.metrics["timeout"])
+
+
+def test_blowup_in_one_env_does_not_leak_into_others(rugged_env):
+    venv = VecEnv(rugged_env, N)
+    state = jax.jit(venv.reset)(jax.random.PRNGKey(7))
+    qvel = state.data.qvel.at[1, 0].set(jnp.inf)
+    state = state.replace(data=state.data.replace(qvel=qvel))
+    out = jax.jit(venv.step)(state, jnp.zeros((N,), jnp.int32))
+    assert bool(out.metrics["blowup"][1]) and not bool(out.metrics["blowup"][jnp.array([0, 2, 3])].any())
+    assert bool(jnp.all(jnp.isfinite(out.data.qpos))) and bool(jnp.all(jnp.isfinite(out.reward)))
+    assert int(out.info["step"][1]) == 0  # reset
