@@ -1,0 +1,554 @@
+"""Jitted, vmapped evaluation with the paper's metrics (IV-B-2) and test protocols (Tables V, VII).
+
+    python -m terranav_jax.evaluate --checkpoint RUN --scenario NAME_OR_YAML --episodes N
+        [--seed S] [--json out.json] [--protocol random|fixed_seed|centreline]
+        [--stage NAME] [--policy greedy|random|straight] [--reward R1|R2|R3|R]
+        [--set key=value ...] [--trajectories K]
+
+``--checkpoint`` is a run folder (``runs/<name>-<timestamp>/``; its last stage with a
+checkpoint, or ``--stage``) or one stage folder (``runs/<run>/<stage>``). Without a
+checkpoint, ``--policy random`` (uniform over the lattice actions) or ``--policy straight``
+(drive at the goal bearing: the action whose w is closest to ``clip(1.5 * theta, -1, 1)``,
+theta the goal bearing in the vehicle frame) evaluate through the same pipeline.
+
+Evaluation: N episodes in parallel (one env each: ``jax.vmap`` of ``env.reset`` and
+``env.transition`` with ``auto_reset=False``), in one jitted ``lax.while_loop`` that stops
+when every episode is done (at the latest after the scenario's ``max_steps``). A finished
+env is frozen (its state no longer changes), so each env runs exactly one episode and its
+outcome is latched at its first ``done``. The greedy policy is argmax of Q. The compiled
+function takes the scenario's numbers as traced arguments (``ScenarioParams``), so every
+scenario with the same roughness wavelengths, env config, policy, N and step cap shares
+one compile (the report evaluates five test scenes with one compile per network).
+
+Protocols (Table V; the episode keys, hence worlds, starts and goals, follow from the seed):
+
+``random``      N independent episodes, each with its own random world, start and goal
+                (Table V, Pose: "100 tests with randomly selected initial positions").
+                Without ``--seed`` the seed is drawn from the OS and reported, so a run
+                can be repeated with ``--seed``.
+``fixed_seed``  N independent episodes from a fixed seed (default 0): every network
+                evaluated with the same seed and N meets exactly the same N episodes
+                (Table V, Image: "100 tests with a fixed random seed to ensure
+                consistency"). In this seeded simulator both protocols are reproducible;
+                they differ in the seed default and the key stream.
+``centreline``  the scenario with ``start_goal.mode: centreline``: starts on parallel lanes
+                across the centreline, the goal straight ahead; episode i drives lane
+                ``i mod P`` (P = ``start_goal.centreline_points``, 10 by default), so
+                ``--episodes 10`` is Table V's "10 initial points along the centreline"
+                (fixed seed, default 0). Note: each lane gets its own terrain draw (the env
+                samples the lane from the reset key), not one shared terrain.
+
+Output: the metrics (``terranav_jax.metrics.episode_metrics``; JSON keys documented there
+and in the README) on stdout and, with ``--json``, a JSON file with the metrics, the
+metadata and every per-episode record, plus ``<same name>.npz`` with the worlds (height
+field, obstacles, terrain features, start, goal) and the full qpos trajectories of the
+first K episodes (the report's Fig. 8 and video).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from terranav_jax import metrics as M
+
+PROTOCOLS = ("random", "fixed_seed", "centreline")
+POLICIES = ("greedy", "random", "straight")
+REWARDS = ("R1", "R2", "R3", "R")
+STRAIGHT_GAIN = 1.5  # w = clip(gain * theta, -1, 1)
+KEEP_TRAJECTORIES = 4
+RECORD_OUTCOMES = M.OUTCOMES + ("strike",)
+TERMS = ("dis", "target", "obs", "col", "rp")
+
+
+class EvalError(ValueError):
+    """A bad checkpoint, scenario or option: raised before anything is compiled."""
+
+
+# ---------------------------------------------------------------- policies
+@dataclasses.dataclass
+class Policy:
+    """What the rollout needs: `apply(params, obs, key, actions) -> q (B, A)`; argmax is taken.
+
+    `obs` is the batched observation dict of the env, `actions` the (A, 2) action table.
+    """
+
+    name: str  # greedy | random | straight
+    variant: str  # the network variant (e.g. 'pose_image') or the policy's name
+    apply: Callable
+    params: Any = None
+    obs_keys: tuple[str, ...] = ("pose",)
+    env_config: Any = None  # terranav_jax.env.EnvConfig
+    cache_key: Any = None  # hashable: equal keys share the compiled rollout
+    checkpoint: str | None = None
+    stage: str | None = None
+    modalities: tuple[str, ...] = ("pose",)
+    net: dict | None = None  # the NetConfig as a dict (greedy only)
+
+
+def _random_q(params, obs, key, actions):
+    import jax
+
+    return jax.random.uniform(key, obs["pose"].shape[:-2] + (actions.shape[0],))
+
+
+def _straight_q(params, obs, key, actions):
+    import jax.numpy as jnp
+
+    theta = obs["pose"][..., -1, 1]  # newest frame, goal bearing in the vehicle frame
+    w_des = jnp.clip(STRAIGHT_GAIN * theta, -1.0, 1.0)
+    return -jnp.abs(actions[:, 1] - w_des[..., None]) + 1e-3 * actions[:, 0]
+
+
+def env_config_for(reward: str = "R", r_goal: float = 1000.0, sensors=None):
+    from terranav_jax.env import REWARD_PRESETS, EnvConfig, RewardConfig
+
+    if reward not in REWARD_PRESETS:
+        raise EvalError(f"--reward: unknown reward {reward!r}; choose from {sorted(REWARD_PRESETS)}")
+    return EnvConfig(reward=RewardConfig(terms=REWARD_PRESETS[reward], r_goal=r_goal), sensors=sensors,
+                     auto_reset=False)
+
+
+def baseline_policy(name: str, reward: str = "R") -> Policy:
+    """The `random` or `straight` policy (no network), with the given reward preset."""
+    fns = {"random": _random_q, "straight": _straight_q}
+    if name not in fns:
+        raise EvalError(f"--policy: {name!r} needs no checkpoint only for {sorted(fns)}")
+    return Policy(name=name, variant=name, apply=fns[name], env_config=env_config_for(reward),
+                  cache_key=("baseline", name))
+
+
+def variant_name(net_cfg) -> str:
+    """The paper's name for a network config (see terranav_jax.nets.VARIANTS)."""
+    mods = tuple(net_cfg.modalities)
+    if "laser" in mods:
+        return "laser_only"
+    if "rgb" in mods:
+        return "rgb_only"
+    if mods == ("pose",):
+        return "pose"
+    if mods == ("pose", "image"):
+        if net_cfg.image_encoder != "difenet":
+            return net_cfg.image_encoder
+        return "pose_image" if net_cfg.use_lstm else "difenet_no_lstm"
+    return "_".join(mods)
+
+
+def _find_stage(checkpoint: str | os.PathLike, stage: str | None):
+    """(run_dir, stage_name, stage_dir) of a run folder or a stage folder."""
+    from terranav_jax.train.config import stage_dir_has_checkpoint
+
+    path = Path(checkpoint)
+    if not path.exists():
+        raise EvalError(f"--checkpoint: {str(path)!r} does not exist (expected a run folder runs/<name>-<time>/ "
+                        f"or a stage folder runs/<run>/<stage>/)")
+    if (path / "checkpoints").is_dir():
+        if stage is not None and stage != path.name:
+            raise EvalError(f"--stage {stage!r}: {str(path)!r} is the stage folder {path.name!r}")
+        run_dir, name = path.parent, path.name
+    elif (path / "config.yaml").exists():
+        run_dir = path
+        name = stage
+    else:
+        raise EvalError(f"--checkpoint: {str(path)!r} is neither a run folder (with config.yaml) nor a stage "
+                        f"folder (with checkpoints/)")
+    if not (run_dir / "config.yaml").exists():
+        raise EvalError(f"--checkpoint: {str(run_dir)!r} has no config.yaml (the stage's network is unknown)")
+    import yaml
+
+    from terranav_jax.train.config import ConfigError, build_config
+
+    try:
+        cfg = build_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    except ConfigError as e:
+        raise EvalError(f"--checkpoint: {run_dir / 'config.yaml'}: {e}") from None
+    names = [s.name for s in cfg.stages]
+    if name is None:
+        with_ckpt = [n for n in names if stage_dir_has_checkpoint(run_dir / n)]
+        if not with_ckpt:
+            raise EvalError(f"--checkpoint: no stage of {str(run_dir)!r} has a checkpoint yet (stages: "
+                            f"{', '.join(names)})")
+        name = with_ckpt[-1]
+    if name not in names:
+        raise EvalError(f"--stage: {name!r} is not a stage of {str(run_dir)!r} (stages: {', '.join(names)})")
+    if not stage_dir_has_checkpoint(run_dir / name):
+        raise EvalError(f"--checkpoint: stage {name!r} of {str(run_dir)!r} has no checkpoint "
+                        f"({run_dir / name / 'checkpoints'} is missing or empty)")
+    return cfg, cfg.stages[names.index(name)], run_dir / name
+
+
+def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None = None,
+                      r_goal: float | None = None) -> Policy:
+    """The greedy policy of a trained stage: its network, parameters and env config.
+
+    The env config is the stage's (reward preset, sensors), with `reward` / `r_goal`
+    overriding it when given, and `auto_reset=False`.
+    """
+    cfg, st, stage_dir = _find_stage(checkpoint, stage)
+    from terranav_jax.nets import QNetwork, observation_shapes
+    from terranav_jax.train import checkpoint as ckpt_lib
+    from terranav_jax.train.config import ConfigError, net_config
+    from terranav_jax.train.dqn import stage_env_config
+
+    try:
+        net_cfg = net_config(cfg, st)
+        env_cfg = stage_env_config(st)
+    except (ConfigError, KeyError, ValueError) as e:
+        raise EvalError(f"--checkpoint {checkpoint}: stage {st.name!r}: {e}") from None
+    if reward is not None or r_goal is not None:
+        env_cfg = env_config_for(reward or st.reward, r_goal if r_goal is not None else st.r_goal, env_cfg.sensors)
+    env_cfg = dataclasses.replace(env_cfg, auto_reset=False)
+    try:
+        params = ckpt_lib.load_params(stage_dir)
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        raise EvalError(f"--checkpoint {checkpoint}: cannot read the parameters of {stage_dir}: {e}") from None
+    net = QNetwork(net_cfg)
+    keys = tuple(observation_shapes(net_cfg))
+
+    def greedy(p, obs, key, actions):
+        return net.apply({"params": p}, {k: obs[k] for k in keys})
+
+    return Policy(name="greedy", variant=variant_name(net_cfg), apply=greedy, params=params, obs_keys=keys,
+                  env_config=env_cfg, cache_key=("greedy", net_cfg), checkpoint=str(stage_dir), stage=st.name,
+                  modalities=tuple(net_cfg.modalities), net=dataclasses.asdict(net_cfg))
+
+
+# ---------------------------------------------------------------- the rollout
+_COMPILED: dict = {}
+
+
+def _bcast(mask, x):
+    return mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim))
+
+
+def build_rollout(env, policy: Policy, num_episodes: int, max_steps: int, keep: int):
+    """jitted (policy_params, episode_keys (N, 2), scenario_params, policy_key) -> dict of
+    per-episode records (N,), qpos trajectories (keep, max_steps + 1, nq) and worlds (keep)."""
+    import jax
+    import jax.numpy as jnp
+
+    n, T, K = int(num_episodes), int(max_steps), int(keep)
+
+    def run(pparams, keys, sparams, pkey):
+        states = jax.vmap(env.reset, in_axes=(0, None))(keys, sparams)
+        world0 = jax.tree.map(lambda x: x[:K], states.info["world"])
+        zf = jnp.zeros((n,), jnp.float32)
+        zb = jnp.zeros((n,), bool)
+        rec = {**{k: zb for k in RECORD_OUTCOMES}, "episode_return": zf, "episode_length": zf, "travelled": zf,
+               "speed_sum": zf, "start_distance": states.metrics["distance_to_goal"],
+               "final_distance": states.metrics["distance_to_goal"], **{f"r_{t}_sum": zf for t in TERMS}}
+        traj = jnp.zeros((K, T + 1) + states.data.qpos.shape[1:], jnp.float32)
+        traj = traj.at[:, 0].set(states.data.qpos[:K])
+        limit = jnp.minimum(sparams.max_steps, T)
+        carry = dict(states=states, rec=rec, finished=zb, t=jnp.zeros((), jnp.int32), key=pkey, traj=traj)
+
+        def cond(c):
+            return (c["t"] < limit) & ~jnp.all(c["finished"])
+
+        def body(c):
+            states, live = c["states"], ~c["finished"]
+            key, k_act = jax.random.split(c["key"])
+            q = policy.apply(pparams, states.obs, k_act, env.actions)
+            action = jnp.argmax(q, axis=-1).astype(jnp.int32)
+            new = jax.vmap(env.transition)(states, action)
+            m = new.metrics
+            ends = live & new.done
+            r = dict(c["rec"])
+            for k in RECORD_OUTCOMES:
+                r[k] = jnp.where(ends, m[k], r[k])
+            for k in ("episode_return", "episode_length", "travelled"):
+                r[k] = jnp.where(live, m[k], r[k])
+            r["final_distance"] = jnp.where(live, m["distance_to_goal"], r["final_distance"])
+            r["speed_sum"] = jnp.where(live, r["speed_sum"] + m["speed"], r["speed_sum"])
+            for t in TERMS:
+                r[f"r_{t}_sum"] = jnp.where(live, r[f"r_{t}_sum"] + m[f"r_{t}"], r[f"r_{t}_sum"])
+            # done envs freeze: their state (and trajectory) stays at the terminal step
+            states = jax.tree.map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, states)
+            traj = c["traj"].at[:, c["t"] + 1].set(states.data.qpos[:K])
+            return dict(states=states, rec=r, finished=c["finished"] | new.done, t=c["t"] + 1, key=key, traj=traj)
+
+        out = jax.lax.while_loop(cond, body, carry)
+        # steps after the loop stopped: every env is frozen there, repeat its final pose
+        last = jax.lax.dynamic_index_in_dim(out["traj"], out["t"], axis=1, keepdims=True)
+        after = (jnp.arange(T + 1) > out["t"])[None, :, None]
+        out["traj"] = jnp.where(after, last, out["traj"])
+        rec = dict(out["rec"])
+        rec["finished"] = out["finished"]
+        rec["speed_mean"] = rec.pop("speed_sum") / jnp.maximum(rec["episode_length"], 1.0)
+        return rec, out["traj"], world0, out["t"]
+
+    return jax.jit(run)
+
+
+def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int):
+    try:
+        key = (env.config, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K)
+        hash(key)
+    except TypeError:
+        key = (id(env), id(policy), n, T, K)
+    fn = _COMPILED.get(key)
+    if fn is None:
+        fn = build_rollout(env, policy, n, T, K)
+        _COMPILED[key] = fn
+    return fn
+
+
+# ---------------------------------------------------------------- protocols
+def protocol_keys(env, protocol: str, episodes: int, seed: int):
+    """(N, 2) uint32 episode keys of a protocol, and the lane of each episode (or None)."""
+    import jax
+
+    base = jax.random.PRNGKey(seed)
+    if protocol == "random":
+        return jax.random.split(jax.random.fold_in(base, 1), episodes), None
+    if protocol == "fixed_seed":
+        return jax.random.split(base, episodes), None
+    # centreline: find, for each lane, keys whose reset starts on it (the env draws the lane)
+    lanes = int(env.scenario.start_goal.centreline_points)
+    starts_of = jax.jit(jax.vmap(lambda k: env.reset(k).info["world"].start[1]))
+    need = -(-episodes // lanes)  # keys per lane
+    pool = 32 * lanes * need
+    cand = jax.random.split(jax.random.fold_in(base, 3), pool)
+    y = np.asarray(starts_of(cand))
+    values = np.unique(np.round(y, 3))
+    if len(values) != lanes:
+        raise EvalError(f"--protocol centreline: found {len(values)} distinct start lanes in {pool} resets, "
+                        f"expected start_goal.centreline_points = {lanes}")
+    lane_of = np.searchsorted(values, np.round(y, 3))
+    chosen, lane_ids = [], []
+    for i in range(episodes):
+        lane = i % lanes
+        idx = np.nonzero(lane_of == lane)[0]
+        if len(idx) <= i // lanes:
+            raise EvalError(f"--protocol centreline: not enough resets on lane {lane}; use fewer episodes")
+        chosen.append(int(idx[i // lanes]))
+        lane_ids.append(lane)
+    return cand[np.asarray(chosen)], lane_ids
+
+
+# ---------------------------------------------------------------- evaluation
+@dataclasses.dataclass
+class EvalResult:
+    meta: dict
+    metrics: dict
+    records: dict  # field -> (N,) numpy
+    qpos: np.ndarray  # (K, T + 1, nq) trajectories of the first K episodes
+    worlds: dict  # numpy arrays of the first K episodes' worlds (see `world_arrays`)
+
+    def trajectories_xy(self) -> list[list[list[float]]]:
+        out = []
+        for i in range(self.qpos.shape[0]):
+            length = int(self.records["episode_length"][i])
+            out.append(np.round(self.qpos[i, : length + 1, :2], 3).tolist())
+        return out
+
+    def to_json(self) -> dict:
+        recs = {k: (v.astype(int) if v.dtype == bool or np.issubdtype(v.dtype, np.integer)
+                    else np.round(v.astype(float), 5)).tolist() for k, v in self.records.items()}
+        return {**self.meta, "metrics": self.metrics, "records": recs,
+                "trajectories": {"episodes": list(range(self.qpos.shape[0])), "xy": self.trajectories_xy()}}
+
+    def save(self, path) -> tuple[Path, Path]:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        npz = path.with_suffix(".npz")
+        meta = dict(self.meta, npz=npz.name)
+        self.meta = meta
+        np.savez_compressed(npz, qpos=self.qpos, episode_length=self.records["episode_length"], **self.worlds)
+        path.write_text(json.dumps(self.to_json(), indent=1))
+        return path, npz
+
+
+def world_arrays(world) -> dict[str, np.ndarray]:
+    """A (batched) terrain.World as flat numpy arrays (the .npz sidecar's keys)."""
+    import jax
+
+    w = jax.device_get(world)
+    return {
+        "hf_z": np.asarray(w.hf.z, np.float32),
+        "hf_half": np.asarray([w.hf.half_x, w.hf.half_y, w.hf.z_max], np.float32),
+        "obstacle_pos": np.asarray(w.obstacles.pos), "obstacle_size": np.asarray(w.obstacles.size),
+        "obstacle_yaw": np.asarray(w.obstacles.yaw), "obstacle_kind": np.asarray(w.obstacles.kind),
+        "obstacle_active": np.asarray(w.obstacles.active), "features": np.asarray(w.features),
+        "start": np.asarray(w.start), "goal": np.asarray(w.goal),
+    }
+
+
+def make_eval_env(scenario, policy: Policy, protocol: str = "random", overrides: dict | None = None):
+    """The env of an evaluation (checked: scenario, overrides, observations)."""
+    from terranav_jax.env import ScenarioError, make_env
+
+    if protocol not in PROTOCOLS:
+        raise EvalError(f"--protocol: unknown protocol {protocol!r}; choose from {list(PROTOCOLS)}")
+    overrides = dict(overrides or {})
+    if protocol == "centreline":
+        overrides.setdefault("start_goal.mode", "centreline")
+    try:
+        env = make_env(str(scenario), overrides or None, policy.env_config)
+    except ScenarioError as e:
+        raise EvalError(f"--scenario: {e}") from None
+    return env
+
+
+def check_env(env, policy: Policy, params=None) -> None:
+    """Observation keys and action count against the policy, by shape evaluation (no compile)."""
+    import jax
+
+    if policy.name == "greedy":
+        obs = jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs
+        missing = [k for k in policy.obs_keys if k not in obs]
+        if missing:
+            raise EvalError(f"the network reads {missing} but the env observes {sorted(obs)} "
+                            f"(env sensors: {env.config.sensors})")
+        n_act = (policy.net or {}).get("num_actions")
+        if n_act is not None and int(n_act) != env.num_actions:
+            raise EvalError(f"the network has {n_act} actions, the env {env.num_actions}")
+
+
+def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, protocol: str = "random",
+             overrides: dict | None = None, keep: int = KEEP_TRAJECTORIES, max_steps: int | None = None,
+             env=None, verbose: bool = False) -> EvalResult:
+    """Runs `episodes` greedy (or baseline) episodes of `policy` on `scenario` (name or YAML).
+
+    `max_steps` caps the compiled loop (default: the scenario's own max_steps); pass the
+    largest max_steps of several scenarios to let them share one compile.
+    """
+    import jax
+
+    if episodes < 1:
+        raise EvalError(f"--episodes: must be >= 1, got {episodes}")
+    if keep < 0:
+        raise EvalError(f"--trajectories: must be >= 0, got {keep}")
+    seed_drawn = False
+    if seed is None:
+        if protocol == "random":
+            seed = int.from_bytes(os.urandom(4), "little") & 0x7FFFFFFF
+            seed_drawn = True
+        else:
+            seed = 0
+    env = env if env is not None else make_eval_env(scenario, policy, protocol, overrides)
+    if env.config.auto_reset:
+        raise EvalError("evaluation needs an env with auto_reset=False")
+    check_env(env, policy)
+    sc = env.scenario
+    T = int(max(max_steps or 0, sc.max_steps))
+    K = int(min(keep, episodes))
+    t0 = time.time()
+    keys, lanes = protocol_keys(env, protocol, episodes, seed)
+    fn = _compiled_rollout(env, policy, episodes, T, K)
+    pkey = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
+    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, env.params, pkey))
+    wall = time.time() - t0
+    records = {k: np.asarray(v) for k, v in rec.items()}
+    if lanes is not None:
+        records["lane"] = np.asarray(lanes, np.int32)
+    metrics = M.episode_metrics(records, control_dt=env.config.control_dt)
+    scenario_file = str(Path(scenario).resolve()) if Path(str(scenario)).suffix in (".yaml", ".yml") else None
+    meta = {
+        "scenario": sc.name, "scenario_file": scenario_file, "overrides": dict(overrides or {}),
+        "protocol": protocol, "seed": int(seed), "seed_drawn": seed_drawn, "episodes": int(episodes),
+        "policy": policy.name, "variant": policy.variant, "checkpoint": policy.checkpoint, "stage": policy.stage,
+        "modalities": list(policy.modalities), "reward_terms": list(env.config.reward.terms),
+        "r_goal": float(env.config.reward.r_goal), "control_dt": float(env.config.control_dt),
+        "max_steps": int(sc.max_steps), "loop_steps": int(steps), "all_finished": bool(records["finished"].all()),
+        "wall_s": round(wall, 2),
+    }
+    if verbose:
+        print(f"[evaluate] {episodes} episodes of {policy.variant} on {sc.name} ({protocol}, seed {seed}) "
+              f"in {wall:.1f} s (compile included)", file=sys.stderr)
+    return EvalResult(meta=meta, metrics=metrics, records=records, qpos=np.asarray(traj), worlds=world_arrays(world0))
+
+
+# ---------------------------------------------------------------- CLI
+def enable_compilation_cache(min_compile_s: float = 1.0) -> None:
+    """JAX's persistent compilation cache in <repo>/.cache/jax (shared with the trainer and tests)."""
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:  # already set up (e.g. by tests/conftest.py)
+        return
+    path = Path(__file__).resolve().parents[1] / ".cache" / "jax"
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
+
+
+def _parse_set(items: list[str]) -> dict:
+    import yaml
+
+    out = {}
+    for text in items or []:
+        if "=" not in text:
+            raise EvalError(f"--set {text!r}: expected key=value (e.g. max_steps=50)")
+        k, v = text.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def format_metrics(m: dict) -> str:
+    lines = []
+    for k, title in M.METRIC_KEYS.items():
+        v = m.get(k)
+        lines.append(f"  {title:<45} {('n/a' if v is None else f'{v:.4g}'):>10}   [{k}]")
+    lines.append(f"  {'(timeout / out of bounds / blow-up rate)':<45} "
+                 f"{m['timeout_rate']:.3g} / {m['out_of_bounds_rate']:.3g} / {m['blowup_rate']:.3g}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m terranav_jax.evaluate",
+                                description="Greedy (or baseline) evaluation with the paper's seven metrics.")
+    p.add_argument("--checkpoint", metavar="RUN", help="run folder or stage folder (greedy policy)")
+    p.add_argument("--stage", help="stage of a run folder (default: its last stage with a checkpoint)")
+    p.add_argument("--policy", choices=POLICIES, help="greedy (needs --checkpoint; the default with one), "
+                   "random or straight (no checkpoint)")
+    p.add_argument("--scenario", required=True, help="shipped scenario name or a YAML path")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=None, help="default: 0, or drawn at random for --protocol random")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="random")
+    p.add_argument("--reward", choices=REWARDS, help="reward preset (default: the stage's; R without checkpoint)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="scenario override, e.g. --set max_steps=50 --set start_goal.distance=[8,10]")
+    p.add_argument("--trajectories", type=int, default=KEEP_TRAJECTORIES,
+                   help="episodes whose world and trajectory go to the .npz (default %(default)s)")
+    p.add_argument("--json", metavar="OUT", help="write metrics + records here (and OUT's .npz sidecar)")
+    args = p.parse_args(argv)
+    try:
+        policy_name = args.policy or ("greedy" if args.checkpoint else None)
+        if policy_name is None:
+            raise EvalError("give --checkpoint RUN (greedy policy) or --policy random|straight")
+        if policy_name == "greedy":
+            if not args.checkpoint:
+                raise EvalError("--policy greedy needs --checkpoint RUN")
+            policy = checkpoint_policy(args.checkpoint, args.stage, args.reward)
+        else:
+            if args.checkpoint:
+                raise EvalError(f"--policy {policy_name} takes no --checkpoint")
+            policy = baseline_policy(policy_name, args.reward or "R")
+        overrides = _parse_set(args.set)
+        enable_compilation_cache()
+        env = make_eval_env(args.scenario, policy, args.protocol, overrides)
+        result = evaluate(args.scenario, policy, args.episodes, args.seed, args.protocol, overrides,
+                          keep=args.trajectories, env=env, verbose=True)
+    except EvalError as e:
+        print(f"evaluate: error: {e}", file=sys.stderr)
+        return 2
+    m = result.meta
+    print(f"{m['variant']} on {m['scenario']}: {m['episodes']} episodes, protocol {m['protocol']}, seed {m['seed']}"
+          + (" (drawn at random)" if m["seed_drawn"] else ""))
+    print(format_metrics(result.metrics))
+    if args.json:
+        js, npz = result.save(args.json)
+        print(f"wrote {js} and {npz}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""`python -m terranav_jax.report`: a tiny fake run (CSVs written here) plus one real short
+evaluation with the `straight` policy (4 envs, 20 steps: the same compiled shape as
+tests/test_evaluate.py) -> REPORT.md with every figure file."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from terranav_jax import evaluate as E
+from terranav_jax import metrics as M
+from terranav_jax.report import FIGURES, build_report
+from terranav_jax.report import tables as T
+from terranav_jax.report.__main__ import main as report_main
+
+EPISODE_FIELDS = ["iteration", "env_steps", "env", "success", "collision", "overturn", "timeout", "out_of_bounds",
+                  "blowup", "episode_return", "episode_length", "travelled"]
+
+
+def _curve(n, lo, hi, mid, seed):
+    rng = np.random.default_rng(seed)
+    x = np.arange(n)
+    return lo + (hi - lo) / (1 + np.exp(-(x - mid) / (n / 12))) + rng.normal(0, 40, n)
+
+
+def _write_stage(d, returns, per_iter=4, wall_per_iter=0.5):
+    d.mkdir(parents=True)
+    with open(d / "episodes.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(EPISODE_FIELDS)
+        for i, r in enumerate(returns):
+            it = i // per_iter + 1
+            w.writerow([it, it * per_iter, i % per_iter, int(r > 500), int(r < 0), 0, int(0 <= r <= 500), 0, 0,
+                        f"{r:.4f}", 100, 12.0])
+    n_it = len(returns) // per_iter + 1
+    with open(d / "iterations.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", "loss"])
+        for it in range(1, n_it + 1):
+            wall = f"{it * wall_per_iter:.1f}" if it % 10 == 0 or it == n_it else ""
+            w.writerow([it, it * per_iter, it, per_iter, 0, wall, 0.1])
+    (d / "done.json").write_text(json.dumps({"wall_s": n_it * wall_per_iter}))
+
+
+@pytest.fixture(scope="module")
+def fake_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    cur = root / "curriculum-20260101-000000"
+    stages = [
+        dict(name="stage1_pose", scenario="flat_open", modalities=["pose"]),
+        dict(name="stage2_image", scenario="flat_obstacle", modalities=["pose", "image"], freeze=["pose"],
+             load={"pose": "stage1_pose"}),
+        dict(name="stage4_full", scenario="rugged_obstacle", modalities=["pose", "image", "point"],
+             freeze=["pose", "image", "point"], load={"pose": "stage1_pose"}),
+    ]
+    cur.mkdir()
+    (cur / "config.yaml").write_text(yaml.safe_dump({"name": "curriculum", "stages": stages}))
+    for i, st in enumerate(stages):
+        _write_stage(cur / st["name"], _curve(700, -450, 1300, 250, i))
+    (cur / "stage1_pose" / "eval_final.json").write_text(json.dumps({"summary": {"success_rate": 0.97,
+                                                                                 "episodes": 100}}))
+    other = root / "encoder-20260101-000000"
+    other.mkdir()
+    (other / "config.yaml").write_text(yaml.safe_dump({"name": "encoder", "stages": [
+        dict(name="image", scenario="flat_obstacle", modalities=["pose", "image"], net={"image_encoder": "vgg16"})]}))
+    _write_stage(other / "image", _curve(650, -500, 600, 200, 7))
+    return cur, other
+
+
+@pytest.fixture(scope="module")
+def evaluation(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evals") / "straight-flat_open.json"
+    res = E.evaluate("flat_open", E.baseline_policy("straight"), 4, seed=0, protocol="fixed_seed",
+                     overrides={"max_steps": 20})
+    res.save(out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory, fake_runs, evaluation):
+    cur, other = fake_runs
+    out = tmp_path_factory.mktemp("report")
+    return build_report([str(cur), str(other), str(evaluation)], out, video_frames=12), out
+
+
+def test_every_figure_file_is_written(report):
+    summary, out = report
+    for name in FIGURES.values():
+        path = out / name
+        assert path.exists() and path.stat().st_size > 2000, name
+    assert summary["video"] is not None, summary["video_note"]
+    import imageio.v3 as iio
+
+    frames = iio.imread(out / FIGURES["video"], index=None)
+    assert frames.shape[0] == summary["video"]["frames"] >= 10
+    assert frames.shape[1:3] == (240, 320)
+    assert frames.std() > 5  # an image, not a blank buffer
+    text = (out / "REPORT.md").read_text()
+    for name in FIGURES.values():
+        assert f"({name})" in text
+
+
+def test_tables_have_our_numbers_beside_the_papers(report, fake_runs):
+    _, out = report
+    cur, other = fake_runs
+    text = (out / "REPORT.md").read_text()
+    for title in ("Table IV", "Table V", "Table VI", "Table VII"):
+        assert title in text
+    lines = {line.split("|")[1].strip(): line for line in text.splitlines() if line.startswith("| ")}
+    # Table VI: the DifeNet row is the curriculum's pose_image stage on flat_obstacle
+    r = np.loadtxt(cur / "stage2_image" / "episodes.csv", delimiter=",", skiprows=1, usecols=9)
+    stats = M.training_progress(r)
+    assert f"{stats['min']:.1f} / -473.5" in lines["DifeNet (Ours)"]
+    assert f"{stats['convergence_episode']} / 594" in lines["DifeNet (Ours)"]
+    assert "/ 290" in lines["VGG16"] and "no run" not in lines["VGG16"]
+    assert "no run / -454.1" in lines["ResNet18"]  # missing rows say so in the cell
+    # Table IV: the curriculum is the separated run; no non-separated run was given
+    assert "no run / 4.069 h" in lines["Non-separated modality"]
+    conv = M.convergence(np.loadtxt(cur / "stage4_full" / "episodes.csv", delimiter=",", skiprows=1, usecols=9))
+    assert f"{conv['value']:.1f} / 947.2" in lines["Modality separation (ours)"]
+    # Table V: the pose stage's trainer eval fills the flat_open row; Table VII rows have no run
+    assert "97%† / 100%" in text
+    assert "no run / 0.90" in lines["Pose+Image+Point"]
+    assert "no run / 1166.058" in lines["Pose+Image+Point"]
+
+
+def test_labels_pin_runs_to_rows_and_empty_report_still_builds(tmp_path, fake_runs):
+    _, other = fake_runs
+    summary = build_report([f"resnet18={other}"], tmp_path / "a", video=False)
+    text = (tmp_path / "a" / "REPORT.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| ResNet18"))
+    assert "no run" not in row and "/ 578" in row
+    empty = build_report([], tmp_path / "b", video=False)
+    assert set(empty["figures"]) >= {"fig4", "fig6", "fig7", "fig8"}
+    assert "nothing" in (tmp_path / "b" / "REPORT.md").read_text()
+    assert summary["runs"] == ["resnet18"]
+
+
+def test_cli(tmp_path, evaluation, capsys):
+    assert report_main([str(evaluation), "--out", str(tmp_path / "r"), "--no-video"]) == 0
+    assert (tmp_path / "r" / "REPORT.md").exists()
+    assert "fig8" in capsys.readouterr().out
+    data = json.loads((tmp_path / "r" / "report.json").read_text())
+    assert data["evaluations"] == [str(evaluation)]
+
+
+def test_paper_tables_are_complete():
+    assert len(T.TABLE_V) == 5 and len(T.TABLE_VI) == 5 and len(T.TABLE_VII) == 5
+    for _, row in T.TABLE_VII.values():
+        assert len(row) == len(M.METRIC_KEYS)
+    for _, row in T.TABLE_VI.values():
+        assert len(row) == len(T.TABLE_VI_KEYS)
