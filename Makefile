@@ -25,5 +25,11 @@ test: $(STAMP)
 benchmark: $(STAMP)
 	$(PY) -m terranav_jax.benchmark $(ARGS)
 
+evaluate: $(STAMP)
+	$(PY) -m terranav_jax.evaluate $(ARGS)
+
+report: $(STAMP)
+	$(PY) -m terranav_jax.report $(ARGS)
+
 clean:
 	rm -rf $(VENV) .cache runs
