@@ -1,0 +1,80 @@
+"""Parameter-tree helpers for the modal-separation curriculum (Table II): load, freeze, count.
+
+`params` is the 'params' collection of `QNetwork`, i.e. a dict whose top-level keys are
+module names ('pose', 'image', 'point', 'laser', 'rgb', 'policy').
+
+Freezing needs care with optax: `optax.masked(tx, mask)` passes the *raw gradient* through
+as the update of masked-out leaves, so it does not freeze them. Use `freeze_optimizer`
+(multi_transform with set_to_zero), and `stop_frozen_gradients` inside the loss so XLA
+also skips the backward pass through frozen encoders.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import jax
+import numpy as np
+import optax
+
+
+def _check_modules(params, modules: Iterable[str], what: str) -> None:
+    missing = [m for m in modules if m not in params]
+    if missing:
+        raise KeyError(f"{what}: module(s) {missing} not in params (it has {sorted(params)})")
+
+
+def trainable_mask(params: dict, frozen: Sequence[str]) -> dict:
+    """Pytree of bools like `params`: False under the top-level modules in `frozen`."""
+    _check_modules(params, frozen, "trainable_mask")
+    return {name: jax.tree.map(lambda _: name not in frozen, sub) for name, sub in params.items()}
+
+
+def freeze_optimizer(tx: optax.GradientTransformation, params: dict, frozen: Sequence[str]):
+    """`tx` on trainable leaves, exactly-zero updates on the frozen modules."""
+    labels = jax.tree.map(lambda t: "train" if t else "frozen", trainable_mask(params, frozen))
+    return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
+
+
+def stop_frozen_gradients(params: dict, frozen: Sequence[str]) -> dict:
+    """Same values; gradients w.r.t. the frozen modules are zero (and never computed)."""
+    _check_modules(params, frozen, "stop_frozen_gradients")
+    return {k: jax.lax.stop_gradient(v) if k in frozen else v for k, v in params.items()}
+
+
+def load_modules(params: dict, source_params: dict, modules: Sequence[str]) -> dict:
+    """`params` with the named top-level modules copied from `source_params`.
+
+    Raises KeyError if a module is missing from either tree and ValueError if the copied
+    module's structure or any leaf shape/dtype differs (e.g. another preset or encoder).
+    """
+    _check_modules(params, modules, "load_modules target")
+    _check_modules(source_params, modules, "load_modules source")
+    loaded = dict(params)
+    for name in modules:
+        target, source = params[name], source_params[name]
+        target_paths = {jax.tree_util.keystr(p): l for p, l in jax.tree_util.tree_leaves_with_path(target)}
+        source_paths = {jax.tree_util.keystr(p): l for p, l in jax.tree_util.tree_leaves_with_path(source)}
+        if target_paths.keys() != source_paths.keys():
+            only_t = sorted(target_paths.keys() - source_paths.keys())
+            only_s = sorted(source_paths.keys() - target_paths.keys())
+            raise ValueError(
+                f"module {name!r}: parameter names differ; only in target {only_t}, only in source {only_s}"
+            )
+        for path, leaf in target_paths.items():
+            src = source_paths[path]
+            if np.shape(leaf) != np.shape(src) or leaf.dtype != src.dtype:
+                raise ValueError(
+                    f"module {name!r}{path}: target {np.shape(leaf)} {leaf.dtype} != source {np.shape(src)} {src.dtype}"
+                )
+        loaded[name] = source
+    return loaded
+
+
+def count_params(params) -> int:
+    """Number of scalars in a params tree (works on ShapeDtypeStructs too)."""
+    return int(sum(np.prod(leaf.shape, dtype=np.int64) for leaf in jax.tree.leaves(params)))
+
+
+def module_param_counts(params: dict) -> dict[str, int]:
+    return {name: count_params(sub) for name, sub in params.items()}
