@@ -1,0 +1,60 @@
+# The default CPU curriculum (Table II): four stages in order, each loading the modules it
+# needs from the stages before it, in the same run directory. `python -m terranav_jax.train`
+# with no arguments runs this file. Each stage also runs alone: configs/stage{1..4}_*.yaml.
+name: curriculum
+seed: 0
+net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
+defaults:
+  num_envs: 32
+  chunk_iterations: 250
+  learning_starts: 5000
+  target_period: 50             # hard target copy every 50 gradient steps
+  reward_scale: 0.1             # the learner sees rewards / 10 (logs and evals are raw)
+  eval_episodes: 100
+  checkpoint_every: 500
+stages:
+  - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
+    scenario: flat_open
+    modalities: [pose]
+    reward: R1
+    r_goal: 500
+    iterations: 1500            # 48k env steps
+    batch_size: 1024            # Table III
+    buffer_size: 200000
+    success_bar: 0.95
+  - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
+    scenario: flat_obstacle
+    modalities: [pose, image]
+    reward: R2
+    r_goal: 1000
+    load: {pose: stage1_pose}
+    freeze: [pose]
+    iterations: 3000
+    batch_size: 32
+    updates_per_iteration: 2
+    buffer_size: 50000
+    success_bar: 0.90
+  - name: stage3_point          # Pose + Point, rugged_open, R3; pose loaded and frozen
+    scenario: rugged_open
+    modalities: [pose, point]
+    reward: R3
+    r_goal: 1000
+    load: {pose: stage1_pose}
+    freeze: [pose]
+    iterations: 3000
+    batch_size: 32
+    updates_per_iteration: 2
+    buffer_size: 100000
+    success_bar: 0.85
+  - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
+    scenario: rugged_obstacle
+    modalities: [pose, image, point]
+    reward: R
+    r_goal: 1000
+    load: {pose: stage1_pose, image: stage2_image, point: stage3_point}
+    freeze: [pose, image, point]
+    iterations: 3000
+    batch_size: 32
+    updates_per_iteration: 2
+    buffer_size: 50000
+    success_bar: 0.90

@@ -1,0 +1,501 @@
+"""Training configuration: YAML files in `configs/`, `key=value` overrides, validation.
+
+Schema (every key is optional; defaults below):
+
+    name: curriculum            # run name: output goes to <out_dir>/<name>-<timestamp>/
+    seed: 0
+    out_dir: runs
+    net_preset: cpu             # `paper` or `cpu` (terranav_jax.nets.PRESETS)
+    net: {}                     # NetConfig overrides for every stage (e.g. lstm_hidden: 64)
+    tensorboard: true
+    defaults: {...}             # stage keys shared by every stage (a stage's own keys win)
+    stages:                     # run in order; each is a StageConfig (fields below)
+      - name: stage1_pose
+        scenario: flat_open
+        ...
+
+Command-line overrides `key=value` (value parsed as YAML):
+  * a top-level key: `seed=3`, `name=test`, `net.lstm_hidden=64`;
+  * a stage key without prefix sets it in EVERY stage: `iterations=1000 num_envs=16`;
+  * one stage: `stages.0.batch_size=64` or `stages.stage2_image.batch_size=64`;
+  * nested keys: `stages.1.load.pose=runs/x/stage1_pose`, `scenario_overrides.max_steps=200`.
+
+`load` maps a module ('pose', 'image', 'point', 'policy') to a source: the name of an
+EARLIER stage of the same config (its final parameters in this run), or a path to a stage
+directory of an earlier run (`runs/<run>/<stage>`; relative paths are relative to the
+current directory). Everything is checked before anything is compiled, and every error
+names the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CONFIG_DIR = REPO_ROOT / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "curriculum.yaml"
+NET_MODULES = ("pose", "image", "point", "policy")
+TRAIN_MODALITIES = ("pose", "image", "point")
+
+
+class ConfigError(ValueError):
+    """A training config or override is invalid; the message names the key."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """One training stage (one row of Table II). Defaults are the pose stage's."""
+
+    name: str = "stage"
+    # task: scene, reward (Table II), what the network sees
+    scenario: str = "flat_open"  # a shipped scenario name or a YAML path
+    scenario_overrides: dict = dataclasses.field(default_factory=dict)  # {dotted.key: value}
+    modalities: tuple[str, ...] = ("pose",)
+    reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
+    r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
+    sensors: dict = dataclasses.field(default_factory=dict)  # sensor config overrides
+    net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
+    # modal separation
+    load: dict = dataclasses.field(default_factory=dict)  # module -> earlier stage name or stage dir
+    freeze: tuple[str, ...] = ()  # modules whose parameters do not train
+    # collection
+    num_envs: int = 32
+    resets_per_step: int = 0  # VecEnv reset slots per step; 0 = its default (num_envs / 8)
+    iterations: int = 1500  # vectorised env steps (each is num_envs env steps)
+    chunk_iterations: int = 250  # iterations per jitted call (host logs/checkpoints between)
+    # learner (Table III)
+    batch_size: int = 1024  # 1024 pose stage, 32 image/point stages
+    updates_per_iteration: int = 1  # gradient steps per update round
+    update_every: int = 1  # iterations between update rounds
+    learning_starts: int = 2000  # env steps stored before the first update
+    buffer_size: int = 200_000  # transitions
+    buffer_dtype: str = "float16"  # storage of depth / points (pose is float32)
+    lr: float = 1e-3
+    gamma: float = 0.9
+    double_dqn: bool = True
+    huber_delta: float = 1.0
+    max_grad_norm: float = 10.0  # 0 = no clipping
+    reward_scale: float = 0.1  # rewards are multiplied by this before learning (logs are raw)
+    target_update: str = "period"  # 'period' (hard copy) or 'polyak'
+    target_period: int = 50  # gradient steps between hard copies
+    tau: float = 0.005  # Polyak rate per gradient step
+    eps_init: float = 0.6
+    eps_min: float = 0.1
+    eps_decay: float = 1e-4  # per env step, times (eps_init - eps_min)
+    # evaluation (greedy) and checkpoints
+    eval_episodes: int = 100  # at the end of the stage; 0 = none
+    eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
+    checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
+    success_bar: float = 0.0  # the issue's bar for this stage, reported against the eval
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    name: str = "curriculum"
+    seed: int = 0
+    out_dir: str = "runs"
+    net_preset: str = "cpu"
+    net: dict = dataclasses.field(default_factory=dict)
+    tensorboard: bool = True
+    stages: tuple[StageConfig, ...] = ()
+
+
+STAGE_FIELDS = {f.name: f for f in dataclasses.fields(StageConfig)}
+RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+TOP_KEYS = set(RUN_FIELDS) | {"defaults"}
+
+
+# ---------------------------------------------------------------- type checking
+def _unknown(path: str, key: str, known) -> ConfigError:
+    close = difflib.get_close_matches(key, list(known), n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return ConfigError(f"{path}: unknown key{hint}; known keys: {', '.join(sorted(known))}")
+
+
+def _coerce(path: str, value, hint):
+    """Checks `value` against a field's type hint (int -> float allowed, '1e-3' -> float)."""
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path}: expected true/false, got {type(value).__name__} {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                return int(value)
+            raise ConfigError(f"{path}: expected an integer, got {type(value).__name__} {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, str):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ConfigError(f"{path}: expected a number, got str {value!r}") from None
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{path}: expected a number, got {type(value).__name__} {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{path}: must be finite, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path}: expected a string, got {type(value).__name__} {value!r}")
+        return value
+    if hint is dict:
+        if value is None:
+            return {}
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path}: expected a mapping, got {type(value).__name__} {value!r}")
+        return dict(value)
+    if origin is tuple:
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{path}: expected a list, got {type(value).__name__} {value!r}")
+        return tuple(_coerce(f"{path}[{i}]", v, str) for i, v in enumerate(value))
+    raise TypeError(f"no coercion for {hint}")  # pragma: no cover
+
+
+def _build_stage(data: dict, path: str) -> StageConfig:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of stage keys, got {type(data).__name__}")
+    hints = typing.get_type_hints(StageConfig)
+    kwargs = {}
+    for key, value in data.items():
+        if key not in STAGE_FIELDS:
+            raise _unknown(f"{path}.{key}", key, STAGE_FIELDS)
+        kwargs[key] = _coerce(f"{path}.{key}", value, hints[key])
+    return StageConfig(**kwargs)
+
+
+def build_config(data: dict) -> RunConfig:
+    """A config dict (YAML's shape) -> RunConfig, type-checked. Values are checked by `validate`."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: top level must be a mapping, got {type(data).__name__}")
+    for key in data:
+        if key not in TOP_KEYS:
+            hint = " (a stage key: put it under `defaults:` or a stage)" if key in STAGE_FIELDS else ""
+            err = _unknown(key, key, TOP_KEYS)
+            raise ConfigError(str(err) + hint)
+    defaults = data.get("defaults") or {}
+    if not isinstance(defaults, dict):
+        raise ConfigError(f"defaults: expected a mapping, got {type(defaults).__name__}")
+    for key in defaults:
+        if key not in STAGE_FIELDS:
+            raise _unknown(f"defaults.{key}", key, STAGE_FIELDS)
+    stages_data = data.get("stages")
+    if stages_data is None:
+        stages_data = [{}]
+    if not isinstance(stages_data, list) or not stages_data:
+        raise ConfigError("stages: expected a non-empty list of stages")
+    stages = []
+    for i, st in enumerate(stages_data):
+        if not isinstance(st, dict):
+            raise ConfigError(f"stages[{i}]: expected a mapping, got {type(st).__name__}")
+        merged = {**defaults, **st}
+        if "name" not in merged:
+            merged["name"] = f"stage{i + 1}"
+        stages.append(_build_stage(merged, f"stages[{i}]"))
+    hints = typing.get_type_hints(RunConfig)
+    kwargs = {k: _coerce(k, v, hints[k]) for k, v in data.items() if k not in ("stages", "defaults")}
+    return RunConfig(**kwargs, stages=tuple(stages))
+
+
+def to_dict(cfg: RunConfig) -> dict:
+    """The resolved config as plain YAML-safe data (every stage fully written out)."""
+
+    def plain(v):
+        if isinstance(v, tuple):
+            return [plain(x) for x in v]
+        if isinstance(v, dict):
+            return {str(k): plain(x) for k, x in v.items()}
+        return v
+
+    out = {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(RunConfig) if f.name != "stages"}
+    out["stages"] = [{f.name: plain(getattr(s, f.name)) for f in dataclasses.fields(StageConfig)} for s in cfg.stages]
+    return out
+
+
+# ---------------------------------------------------------------- files and overrides
+def read_yaml(path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"--config: file {str(path)!r} not found")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    return data or {}
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    if "=" not in text:
+        raise ConfigError(f"override {text!r}: expected key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key:
+        raise ConfigError(f"override {text!r}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        value = raw
+    return key.split("."), value
+
+
+def _set(d: dict, keys: list[str], value):
+    for k in keys[:-1]:
+        nxt = d.get(k)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            d[k] = nxt
+        d = nxt
+    d[keys[-1]] = value
+
+
+def _set_stage(stage: dict, keys: list[str], value, path: str):
+    if keys[0] not in STAGE_FIELDS:
+        raise _unknown(path, keys[0], STAGE_FIELDS)
+    if len(keys) > 1:
+        if typing.get_type_hints(StageConfig)[keys[0]] is not dict:
+            raise ConfigError(f"{path}: {keys[0]!r} is not a mapping")
+        sub = stage.get(keys[0])
+        stage[keys[0]] = dict(sub) if isinstance(sub, dict) else {}
+        # scenario_overrides takes dotted keys as they are
+        if keys[0] == "scenario_overrides":
+            stage[keys[0]][".".join(keys[1:])] = value
+            return
+        _set(stage[keys[0]], keys[1:], value)
+    else:
+        stage[keys[0]] = value
+
+
+def apply_overrides(data: dict, overrides: list[str]) -> dict:
+    """Applies `key=value` strings to a config dict (YAML's shape); returns a new dict."""
+    import copy
+
+    data = copy.deepcopy(data or {})
+    defaults = data.pop("defaults", None) or {}
+    stages = data.get("stages")
+    if stages is None:
+        stages = [{}]
+    if not isinstance(stages, list):
+        raise ConfigError("stages: expected a list")
+    stages = [{**defaults, **(s if isinstance(s, dict) else {})} for s in stages]
+    for text in overrides:
+        keys, value = parse_override(text)
+        if keys[0] == "stages":
+            if len(keys) < 3:
+                raise ConfigError(f"override {text!r}: use stages.<index or name>.<key>=value")
+            sel = keys[1]
+            names = [s.get("name", f"stage{i + 1}") for i, s in enumerate(stages)]
+            if sel.isdigit() and int(sel) < len(stages):
+                idx = int(sel)
+            elif sel in names:
+                idx = names.index(sel)
+            else:
+                raise ConfigError(f"override {text!r}: no stage {sel!r} (stages: {', '.join(names)}, "
+                                  f"or an index 0..{len(stages) - 1})")
+            _set_stage(stages[idx], keys[2:], value, ".".join(keys))
+        elif keys[0] == "defaults":
+            if len(keys) < 2:
+                raise ConfigError(f"override {text!r}: use defaults.<key>=value")
+            for i, st in enumerate(stages):
+                _set_stage(st, keys[1:], value, ".".join(keys))
+        elif keys[0] in RUN_FIELDS:
+            if len(keys) > 1:
+                if RUN_FIELDS[keys[0]].type not in (dict, "dict"):
+                    raise ConfigError(f"override {text!r}: {keys[0]!r} is not a mapping")
+                sub = data.get(keys[0])
+                data[keys[0]] = dict(sub) if isinstance(sub, dict) else {}
+                _set(data[keys[0]], keys[1:], value)
+            else:
+                data[keys[0]] = value
+        elif keys[0] in STAGE_FIELDS:
+            for st in stages:
+                _set_stage(st, keys, value, ".".join(keys))
+        else:
+            raise _unknown(".".join(keys), keys[0], TOP_KEYS | set(STAGE_FIELDS))
+    data["stages"] = stages
+    return data
+
+
+def load_config(path=None, overrides: list[str] | None = None, check_sources: bool = True) -> RunConfig:
+    """Reads a YAML file (default: configs/curriculum.yaml), applies overrides, validates."""
+    data = read_yaml(path if path is not None else DEFAULT_CONFIG)
+    cfg = build_config(apply_overrides(data, overrides or []))
+    validate(cfg, check_sources=check_sources)
+    return cfg
+
+
+# ---------------------------------------------------------------- value checks
+def net_config(cfg: RunConfig, stage: StageConfig):
+    """The stage's NetConfig: preset + run-level overrides + stage overrides + modalities."""
+    from terranav_jax.nets import NetConfig, get_preset
+
+    fields = {f.name for f in dataclasses.fields(NetConfig)}
+    for where, over in (("net", cfg.net), (f"stages.{stage.name}.net", stage.net)):
+        for k in over:
+            if k not in fields:
+                raise _unknown(f"{where}.{k}", k, fields)
+            if k == "modalities":
+                raise ConfigError(f"{where}.modalities: set the stage's `modalities` key instead")
+    try:
+        return get_preset(cfg.net_preset, **{**cfg.net, **stage.net, "modalities": tuple(stage.modalities)})
+    except KeyError as e:
+        raise ConfigError(f"net_preset: {e.args[0]}") from None
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"net / stages.{stage.name}.net: {e}") from None
+
+
+def sensor_config(modalities: tuple[str, ...], overrides: dict):
+    """The env's sensor config for the sensed modalities ('image' -> depth, 'point' -> points)."""
+    try:
+        from terranav_jax.env import sensors
+    except ImportError as e:  # pragma: no cover - depends on the sensors work
+        raise ConfigError(f"modalities {list(modalities)} need terranav_jax.env.sensors: {e}") from None
+    cls = getattr(sensors, "SensorConfig", None)
+    if cls is None:  # pragma: no cover
+        raise ConfigError(f"modalities {list(modalities)}: terranav_jax.env.sensors has no SensorConfig yet")
+    try:
+        return cls(modalities=tuple(modalities), **overrides)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"sensors: {e}") from None
+
+
+def stage_dir_has_checkpoint(path: Path) -> bool:
+    ckpt = path / "checkpoints"
+    return ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())
+
+
+def _positive(path, value, allow_zero=False):
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: float = 0.6) -> None:
+    """Every value check that can be done without compiling anything."""
+    from terranav_jax.env import REWARD_PRESETS, ScenarioError, load_scenario
+    from terranav_jax.env.model import ModelSpec
+
+    if cfg.net_preset not in ("paper", "cpu"):
+        raise ConfigError(f"net_preset: unknown preset {cfg.net_preset!r}; choose from ['cpu', 'paper']")
+    if not cfg.name or "/" in cfg.name:
+        raise ConfigError(f"name: must be a non-empty name without '/', got {cfg.name!r}")
+    names = [s.name for s in cfg.stages]
+    spec = ModelSpec()
+    for i, st in enumerate(cfg.stages):
+        p = f"stages[{i}]({st.name})"
+        if not st.name or "/" in st.name or st.name.isdigit():
+            raise ConfigError(f"{p}.name: must be a non-numeric name without '/', got {st.name!r}")
+        if names.count(st.name) > 1:
+            raise ConfigError(f"{p}.name: stage name {st.name!r} is used twice")
+        # task
+        try:
+            load_scenario(st.scenario, dict(st.scenario_overrides) or None, half_extent=min(spec.half_x, spec.half_y),
+                          z_max=spec.z_max, n_cylinders=spec.n_cylinders, n_boxes=spec.n_boxes,
+                          cell=2 * spec.half_x / (spec.ncol - 1))
+        except ScenarioError as e:
+            raise ConfigError(f"{p}.scenario: {e}") from None
+        if st.reward not in REWARD_PRESETS:
+            raise ConfigError(f"{p}.reward: unknown reward {st.reward!r}; choose from {sorted(REWARD_PRESETS)}")
+        bad = [m for m in st.modalities if m not in TRAIN_MODALITIES]
+        if bad or "pose" not in st.modalities:
+            raise ConfigError(f"{p}.modalities: must include 'pose' and be among {list(TRAIN_MODALITIES)}, "
+                              f"got {list(st.modalities)}")
+        net_cfg = net_config(cfg, st)
+        modules = [m for m in NET_MODULES if m in st.modalities or m == "policy"]
+        # numbers
+        for key in ("num_envs", "iterations", "chunk_iterations", "batch_size", "updates_per_iteration",
+                    "buffer_size", "target_period", "update_every"):
+            _positive(f"{p}.{key}", getattr(st, key))
+        for key in ("resets_per_step", "learning_starts", "eval_episodes", "eval_every", "checkpoint_every",
+                    "max_grad_norm", "eps_decay", "reward_scale"):
+            _positive(f"{p}.{key}", getattr(st, key), allow_zero=True)
+        if st.resets_per_step > st.num_envs:
+            raise ConfigError(f"{p}.resets_per_step: at most num_envs ({st.num_envs}), got {st.resets_per_step}")
+        for key in ("iterations", "eval_every", "checkpoint_every"):
+            if getattr(st, key) % st.chunk_iterations:
+                raise ConfigError(f"{p}.{key}: must be a multiple of chunk_iterations ({st.chunk_iterations}), "
+                                  f"got {getattr(st, key)}")
+        rows = st.buffer_size // st.num_envs
+        if rows < 16:
+            raise ConfigError(f"{p}.buffer_size: must hold at least 16 steps per env "
+                              f"({16 * st.num_envs} transitions for {st.num_envs} envs), got {st.buffer_size}")
+        if st.learning_starts > st.buffer_size:
+            raise ConfigError(f"{p}.learning_starts: {st.learning_starts} is more than buffer_size {st.buffer_size}")
+        if st.learning_starts >= st.iterations * st.num_envs:
+            raise ConfigError(f"{p}.learning_starts: {st.learning_starts} env steps is not less than the stage's "
+                              f"{st.iterations * st.num_envs} env steps (iterations x num_envs): it would never learn")
+        if st.lr <= 0:
+            raise ConfigError(f"{p}.lr: must be > 0, got {st.lr}")
+        if not 0.0 <= st.gamma < 1.0:
+            raise ConfigError(f"{p}.gamma: must be in [0, 1), got {st.gamma}")
+        if st.huber_delta <= 0:
+            raise ConfigError(f"{p}.huber_delta: must be > 0, got {st.huber_delta}")
+        if not 0.0 <= st.eps_min <= st.eps_init <= 1.0:
+            raise ConfigError(f"{p}.eps_init/eps_min: need 0 <= eps_min <= eps_init <= 1, got "
+                              f"eps_init={st.eps_init}, eps_min={st.eps_min}")
+        if st.target_update not in ("period", "polyak"):
+            raise ConfigError(f"{p}.target_update: must be 'period' or 'polyak', got {st.target_update!r}")
+        if not 0.0 < st.tau <= 1.0:
+            raise ConfigError(f"{p}.tau: must be in (0, 1], got {st.tau}")
+        if st.buffer_dtype not in ("float16", "bfloat16", "float32"):
+            raise ConfigError(f"{p}.buffer_dtype: must be float16, bfloat16 or float32, got {st.buffer_dtype!r}")
+        if not 0.0 <= st.success_bar <= 1.0:
+            raise ConfigError(f"{p}.success_bar: must be in [0, 1], got {st.success_bar}")
+        # memory of the replay buffer
+        from terranav_jax.nets import observation_shapes
+        import numpy as np
+
+        example = {k: np.zeros(s, np.float32) for k, s in observation_shapes(net_cfg).items()}
+        from terranav_jax.train.replay import bytes_per_transition
+
+        need = bytes_per_transition(example, np.dtype(st.buffer_dtype)) * rows * st.num_envs
+        total = _physical_memory()
+        if total and need > memory_limit_frac * total:
+            raise ConfigError(f"{p}.buffer_size: {st.buffer_size} transitions need {need / 2**30:.1f} GiB, "
+                              f"more than {memory_limit_frac:.0%} of this machine's {total / 2**30:.1f} GiB")
+        # modal separation
+        for m in st.freeze:
+            if m not in modules:
+                raise ConfigError(f"{p}.freeze: module {m!r} is not in this stage's network (modules: {modules})")
+            if m not in st.load:
+                raise ConfigError(f"{p}.freeze: module {m!r} is frozen but not loaded (add load.{m}: <source>)")
+        if set(st.freeze) == set(modules):
+            raise ConfigError(f"{p}.freeze: every module is frozen; nothing would train")
+        for m, src in st.load.items():
+            if m not in modules:
+                raise ConfigError(f"{p}.load.{m}: module {m!r} is not in this stage's network (modules: {modules})")
+            if not isinstance(src, str) or not src:
+                raise ConfigError(f"{p}.load.{m}: expected an earlier stage name or a stage directory, got {src!r}")
+            if src in names:
+                j = names.index(src)
+                if j >= i:
+                    raise ConfigError(f"{p}.load.{m}: stage {src!r} does not run before this one")
+                if m != "policy" and m not in cfg.stages[j].modalities:
+                    raise ConfigError(f"{p}.load.{m}: stage {src!r} has no {m!r} module "
+                                      f"(its modalities: {list(cfg.stages[j].modalities)})")
+            elif check_sources:
+                path = Path(src)
+                if not stage_dir_has_checkpoint(path):
+                    raise ConfigError(
+                        f"{p}.load.{m}: no checkpoint at {str(path)!r} (expected a stage directory "
+                        f"<run>/<stage> with checkpoints/; train that stage first, or set "
+                        f"stages.{st.name}.load.{m}=PATH)")
+        if len(set(st.modalities) - {"pose"}) > 0:
+            sensor_config(tuple(m for m in st.modalities if m != "pose"), st.sensors)
+
+
+def _physical_memory() -> int:
+    try:
+        import os
+
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 0

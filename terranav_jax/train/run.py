@@ -1,0 +1,438 @@
+"""The host side of training: stages in order, logs, evaluation, checkpoints, resume, Ctrl-C.
+
+Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link to it):
+
+  config.yaml                 the resolved config (every stage fully written out)
+  summary.json                per stage: wall time, env steps, env-steps/s, greedy eval
+  <stage>/episodes.csv        one row per finished training episode
+  <stage>/iterations.csv      one row per iteration (vectorised env step)
+  <stage>/evals.csv           one row per greedy evaluation
+  <stage>/eval_final.json     the final greedy evaluation (summary + per-episode records)
+  <stage>/done.json           written when the stage is complete (resume skips it)
+  <stage>/tb/                 TensorBoard events (tensorboardX), step = iteration
+  <stage>/checkpoints/<it>/   orbax checkpoints (see checkpoint.py)
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections import deque
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import yaml
+
+from terranav_jax.nets import init_params, load_modules, param_shapes, trainable_mask
+from terranav_jax.train import checkpoint as ckpt_lib
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint, to_dict
+from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS, Trainer, make_train
+from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
+
+ITER_KEYS = ("loss", "q_mean", "epsilon", "reward_mean", "invalid_frac") + REWARD_TERM_KEYS
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
+    """JAX's persistent compilation cache in <repo>/.cache/jax (or $JAX_COMPILATION_CACHE_DIR)."""
+    from terranav_jax.train.config import REPO_ROOT
+
+    if path is None:
+        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or REPO_ROOT / ".cache" / "jax"
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+# ---------------------------------------------------------------- Ctrl-C
+class StopFlag:
+    """First Ctrl-C (or SIGTERM): finish the current chunk, save and exit. Second: abort at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = {}
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\n[train] Ctrl-C: stopping after the current chunk and saving a checkpoint "
+              "(press again to abort without saving)", file=sys.stderr, flush=True)
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread: no handlers
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+
+# ---------------------------------------------------------------- run directory
+def new_run_dir(cfg: RunConfig) -> Path:
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = out / f"{cfg.name}-{stamp}"
+    n = 1
+    while run_dir.exists():
+        n += 1
+        run_dir = out / f"{cfg.name}-{stamp}-{n}"
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    link = out / f"{cfg.name}-latest"
+    try:
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(run_dir.name)
+    except OSError:
+        pass
+    return run_dir
+
+
+def read_run_config(run_dir) -> RunConfig:
+    from terranav_jax.train.config import build_config, validate
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise ConfigError(f"--resume: {str(run_dir)!r} has no config.yaml (not a run directory)")
+    cfg = build_config(yaml.safe_load(path.read_text()))
+    validate(cfg, check_sources=True)
+    return cfg
+
+
+def source_dir(run_dir: Path, cfg: RunConfig, src: str) -> Path:
+    names = [s.name for s in cfg.stages]
+    return run_dir / src if src in names else Path(src)
+
+
+# ---------------------------------------------------------------- logs
+class CsvLog:
+    def __init__(self, path: Path, fields: list[str], keep_until: int | None):
+        self.path = path
+        self.fields = fields
+        if keep_until is not None and path.exists():
+            # resume: drop rows written after the checkpoint we continue from
+            with path.open() as f:
+                rows = [r for r in csv.DictReader(f) if int(float(r["iteration"])) <= keep_until]
+            with path.open("w", newline="") as f:
+                w = csv.DictWriter(f, fields)
+                w.writeheader()
+                w.writerows(rows)
+        elif path.exists():
+            path.unlink()
+        new = not path.exists()
+        self.file = path.open("a", newline="")
+        self.writer = csv.DictWriter(self.file, fields, extrasaction="ignore")
+        if new:
+            self.writer.writeheader()
+
+    def write(self, rows):
+        self.writer.writerows(rows)
+        self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
+def _fmt(v):
+    if isinstance(v, (bool, np.bool_)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return "" if math.isnan(v) else f"{float(v):.6g}"
+    return v
+
+
+class StageLogger:
+    def __init__(self, stage_dir: Path, stage: StageConfig, start_iteration: int | None, tensorboard: bool):
+        keep = start_iteration  # None: fresh stage, the logs start empty
+        self.stage = stage
+        self.episodes = CsvLog(stage_dir / "episodes.csv",
+                               ["iteration", "env_steps", "env", *EPISODE_KEYS], keep)
+        self.iterations = CsvLog(stage_dir / "iterations.csv",
+                                 ["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", *ITER_KEYS],
+                                 keep)
+        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "success_rate", "collision_rate",
+                                                        "overturn_rate", "timeout_rate", "out_of_bounds_rate",
+                                                        "episode_return_mean", "episode_length_mean", "speed_mean_mean"],
+                            keep)
+        self.tb = None
+        if tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(stage_dir / "tb"), purge_step=(keep + 1) if keep else None)
+        self.recent = deque(maxlen=100)  # training-episode successes for the progress bar
+        self.episodes_total = 0
+
+    def chunk(self, metrics: dict, first_iteration: int, grad_steps: int, wall_s: float):
+        """metrics: numpy arrays (chunk, ...) of one chunk; first_iteration: its first index (1-based)."""
+        n_envs = self.stage.num_envs
+        done = metrics["episode_done"]
+        ep_rows, it_rows = [], []
+        for t in range(done.shape[0]):
+            it = first_iteration + t
+            for e in np.nonzero(done[t])[0]:
+                row = {"iteration": it, "env_steps": it * n_envs, "env": int(e)}
+                row.update({k: _fmt(metrics[k][t, e]) for k in EPISODE_KEYS})
+                ep_rows.append(row)
+                self.recent.append(bool(metrics["success"][t, e]))
+                if self.tb is not None:
+                    self.tb.add_scalar("episode/return", float(metrics["episode_return"][t, e]), it)
+                    self.tb.add_scalar("episode/length", float(metrics["episode_length"][t, e]), it)
+                    self.tb.add_scalar("episode/success", float(metrics["success"][t, e]), it)
+            row = {"iteration": it, "env_steps": it * n_envs, "grad_steps": "", "episodes": int(done[t].sum()),
+                   "successes": int((done[t] & metrics["success"][t]).sum()), "wall_s": ""}
+            row.update({k: _fmt(metrics[k][t]) for k in ITER_KEYS})
+            it_rows.append(row)
+            if self.tb is not None:
+                for k in ("loss", "q_mean", "epsilon", "reward_mean"):
+                    v = float(metrics[k][t])
+                    if not math.isnan(v):
+                        self.tb.add_scalar(f"train/{k}", v, it)
+        it_rows[-1]["grad_steps"] = grad_steps
+        it_rows[-1]["wall_s"] = f"{wall_s:.1f}"
+        self.episodes_total += len(ep_rows)
+        self.episodes.write(ep_rows)
+        self.iterations.write(it_rows)
+        if self.tb is not None:
+            self.tb.flush()
+
+    def evaluation(self, iteration: int, summary: dict):
+        row = {"iteration": iteration, "env_steps": iteration * self.stage.num_envs,
+               "success_rate": summary["success_rate"], **summary}
+        self.evals.write([{k: _fmt(v) for k, v in row.items()}])
+        if self.tb is not None:
+            for k in ("success_rate", "collision_rate", "overturn_rate", "episode_return_mean"):
+                self.tb.add_scalar(f"eval/{k}", summary[k], iteration)
+            self.tb.flush()
+
+    @property
+    def train_success(self) -> float:
+        return float(np.mean(self.recent)) if self.recent else float("nan")
+
+    def close(self):
+        for log in (self.episodes, self.iterations, self.evals):
+            log.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+# ---------------------------------------------------------------- one stage
+def initial_params(run_dir: Path, cfg: RunConfig, stage: StageConfig, net_cfg, key) -> dict:
+    """Fresh parameters with the stage's `load` modules copied from their sources."""
+    params = init_params(net_cfg, key)
+    for module, src in stage.load.items():
+        path = source_dir(run_dir, cfg, src)
+        if not stage_dir_has_checkpoint(path):
+            raise ConfigError(f"stages.{stage.name}.load.{module}: no checkpoint at {str(path)!r}")
+        source = ckpt_lib.load_params(path)
+        try:
+            params = load_modules(params, source, [module])
+        except (KeyError, ValueError) as e:
+            raise ConfigError(f"stages.{stage.name}.load.{module}: {e}") from None
+    return jax.tree.map(jnp.asarray, params)
+
+
+def stage_key(cfg: RunConfig, index: int):
+    return jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
+
+
+def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | None = None, resume: bool = True):
+    """(trainer, state, meta) of a stage: restored from its latest checkpoint, or fresh."""
+    stage = cfg.stages[index]
+    net_cfg = net_config(cfg, stage)
+    trainer = trainer or make_train(stage, net_cfg)
+    key = stage_key(cfg, index)
+    k_init, k_params = jax.random.split(key)
+    frozen = tuple(stage.freeze)
+    ckpt = ckpt_lib.StageCheckpointer(run_dir / stage.name)
+    if resume and ckpt.latest_step() is not None:
+        params_like = param_shapes(net_cfg)
+        like = jax.eval_shape(trainer.init, k_init, params_like, trainable_mask(params_like, frozen))
+        state, meta = ckpt.restore(like)
+        state = jax.device_put(state)
+    else:
+        params = initial_params(run_dir, cfg, stage, net_cfg, k_params)
+        state = trainer.init_state(k_init, params, frozen)
+        meta = {"iteration": 0, "wall_s": 0.0, "train_s": 0.0}
+    return trainer, state, meta, ckpt
+
+
+def eval_key(cfg: RunConfig, index: int):
+    return jax.random.fold_in(stage_key(cfg, index), 10_000)
+
+
+def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
+              trainer: Trainer | None = None) -> dict:
+    stage = cfg.stages[index]
+    stage_dir = run_dir / stage.name
+    stage_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    trainer, state, meta, ckpt = prepare_stage(run_dir, cfg, index, trainer)
+    iteration = int(meta["iteration"])
+    wall_before, train_before = float(meta["wall_s"]), float(meta.get("train_s", 0.0))
+    logger = StageLogger(stage_dir, stage, iteration if iteration > 0 else None, cfg.tensorboard)
+    n_envs = stage.num_envs
+    total_env_steps = stage.iterations * n_envs
+    trained_s = 0.0  # this session's time in chunks (includes the first chunk's compile)
+    steady = {"s": 0.0, "steps": 0}  # chunks after the first of this session: throughput without compiles
+
+    def save(it):
+        ckpt.save(it, state, {"iteration": it, "env_steps": it * n_envs, "stage": stage.name,
+                              "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s})
+
+    def evaluate(num):
+        recs = evaluate_policy(trainer.env, trainer.net, state.params, eval_key(cfg, index), num)
+        return recs, summarize(recs)
+
+    if stage.eval_episodes:  # compile the greedy evaluation in a thread while training runs
+        evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.params, eval_key(cfg, index))
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_env_steps, initial=iteration * n_envs, unit="env-step", unit_scale=True,
+                   desc=f"[{index + 1}/{len(cfg.stages)}] {stage.name}", dynamic_ncols=True, mininterval=1.0)
+    interrupted = False
+    try:
+        while iteration < stage.iterations:
+            t0 = time.time()
+            state, metrics = trainer.chunk(state)
+            metrics = jax.device_get(metrics)
+            grad_steps = int(state.grad_steps)
+            dt = time.time() - t0
+            if trained_s > 0:
+                steady["s"] += dt
+                steady["steps"] += stage.chunk_iterations * n_envs
+            trained_s += dt
+            first = iteration + 1
+            iteration = int(state.iteration)
+            logger.chunk(metrics, first, grad_steps, wall_before + time.time() - t_start)
+            if bar is not None:
+                loss = np.nanmean(metrics["loss"]) if np.isfinite(metrics["loss"]).any() else float("nan")
+                bar.set_postfix({"sps": f"{stage.chunk_iterations * n_envs / dt:.0f}",
+                                 "succ": f"{logger.train_success:.2f}", "eps": f"{metrics['epsilon'][-1]:.2f}",
+                                 "loss": f"{loss:.3g}", "eps_done": logger.episodes_total}, refresh=False)
+                bar.update(stage.chunk_iterations * n_envs)
+            else:
+                print(f"[{stage.name}] iteration {iteration}/{stage.iterations} ({iteration * n_envs} env steps): "
+                      f"{stage.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
+                      f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
+            if stage.eval_every and iteration % stage.eval_every == 0 and iteration < stage.iterations \
+                    and stage.eval_episodes:
+                _, summary = evaluate(stage.eval_episodes)
+                logger.evaluation(iteration, summary)
+                if bar is not None:
+                    bar.write(f"[{stage.name}] iteration {iteration}: greedy success {summary['success_rate']:.2f} "
+                              f"over {summary['episodes']} episodes")
+            if stop.requested:
+                save(iteration)
+                interrupted = True
+                break
+            if stage.checkpoint_every and iteration % stage.checkpoint_every == 0 and iteration < stage.iterations:
+                save(iteration)
+    finally:
+        if bar is not None:
+            bar.close()
+    if interrupted:
+        logger.close()
+        print(f"[train] saved {stage.name} at iteration {iteration}; continue with --resume {run_dir}",
+              file=sys.stderr, flush=True)
+        return {"stage": stage.name, "interrupted": True, "iteration": iteration}
+    if ckpt.latest_step() != iteration:
+        save(iteration)
+    result = {
+        "stage": stage.name,
+        "scenario": stage.scenario,
+        "modalities": list(stage.modalities),
+        "iterations": iteration,
+        "env_steps": iteration * n_envs,
+        "train_s": train_before + trained_s,
+        "env_steps_per_s": (iteration * n_envs) / max(train_before + trained_s, 1e-9),
+        "steady_env_steps_per_s": steady["steps"] / steady["s"] if steady["s"] else None,
+    }
+    if stage.eval_episodes:
+        t_eval = time.time()
+        recs, summary = evaluate(stage.eval_episodes)
+        logger.evaluation(iteration, summary)
+        result["eval"] = summary
+        result["eval_s"] = time.time() - t_eval
+        result["success_bar"] = stage.success_bar
+        result["passed_bar"] = bool(summary["success_rate"] >= stage.success_bar)
+        (stage_dir / "eval_final.json").write_text(_json(
+            {"summary": summary, "records": {k: v.tolist() for k, v in recs.items()}}))
+    result["wall_s"] = wall_before + time.time() - t_start
+    (stage_dir / "done.json").write_text(_json(result))
+    logger.close()
+    ckpt.close()
+    return result
+
+
+def _json(obj) -> str:
+    """Strict JSON: NaN and inf become null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+    return json.dumps(clean(obj), indent=1)
+
+
+def describe(result: dict) -> str:
+    s = (f"{result['stage']}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps, "
+         f"{result['env_steps_per_s']:.0f} env-steps/s overall"
+         + (f", {result['steady_env_steps_per_s']:.0f} after the first chunk" if result.get('steady_env_steps_per_s') else ""))
+    if "eval" in result:
+        e = result["eval"]
+        s += (f"; greedy eval over {e['episodes']} episodes: success {e['success_rate']:.1%} "
+              f"(bar {result['success_bar']:.0%}), collision {e['collision_rate']:.1%}, "
+              f"overturn {e['overturn_rate']:.1%}, timeout {e['timeout_rate']:.1%}")
+    return s
+
+
+# ---------------------------------------------------------------- the whole run
+def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> dict:
+    """Runs (or, with an existing run_dir, resumes) every stage in order."""
+    run_dir = Path(run_dir) if run_dir is not None else new_run_dir(cfg)
+    print(f"[train] run directory: {run_dir}", file=sys.stderr, flush=True)
+    results = {}
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        results = json.loads(summary_path.read_text()).get("stages", {})
+    with StopFlag() as stop:
+        for i, stage in enumerate(cfg.stages):
+            done = run_dir / stage.name / "done.json"
+            if done.exists():
+                results[stage.name] = json.loads(done.read_text())
+                continue
+            result = run_stage(run_dir, cfg, i, stop, progress)
+            if result.get("interrupted"):
+                summary_path.write_text(_json({"run_dir": str(run_dir), "stages": results,
+                                                "interrupted_in": stage.name}))
+                return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
+            results[stage.name] = result
+            print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
+            summary_path.write_text(_json({"run_dir": str(run_dir), "stages": results}))
+            if stop.requested:
+                return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
+    total = sum(r["wall_s"] for r in results.values())
+    out = {"run_dir": str(run_dir), "stages": results, "total_wall_s": total}
+    summary_path.write_text(_json(out))
+    return out

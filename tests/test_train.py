@@ -1,0 +1,264 @@
+"""The dueling-DQN trainer: jit without retracing, learning on a fixed batch, frozen modules,
+checkpoints and exact resume, greedy evaluation, and config errors.
+
+Compiles are the cost here (MJX): every test shares ONE trainer (4 envs, a tiny network),
+so the suite compiles one `init`, one `chunk` and one evaluation.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from terranav_jax.train import checkpoint as ckpt_lib
+from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config, net_config, validate
+from terranav_jax.train.dqn import make_train
+from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy, summarize
+from terranav_jax.train.run import StopFlag, enable_compilation_cache, initial_params, run_stage, stage_key
+
+CHUNK = 6
+STAGE1 = CONFIG_DIR / "stage1_pose.yaml"  # pose only: needs no sensors
+TINY = {
+    "name": "tiny",
+    "net": {"pose_hidden": [8, 16], "lstm_hidden": 16, "head_hidden": 16},
+    "defaults": {
+        "scenario": "flat_open",
+        "scenario_overrides": {"max_steps": 12},  # short episodes: resets and episode logs happen
+        "modalities": ["pose"],
+        "reward": "R1",
+        "num_envs": 4,
+        "resets_per_step": 1,  # so that some envs wait for a reset slot (valid = False rows)
+        "chunk_iterations": CHUNK,
+        "iterations": 2 * CHUNK,
+        "batch_size": 16,
+        "learning_starts": 8,
+        "buffer_size": 4 * 64,
+        "target_period": 4,
+        "eval_episodes": 0,
+        "checkpoint_every": CHUNK,
+    },
+}
+
+
+def tiny_config(out_dir, **stage_changes):
+    data = json.loads(json.dumps(TINY))
+    data["out_dir"] = str(out_dir)
+    data["stages"] = stage_changes.pop("stages", [{"name": "a"}])
+    data["defaults"].update(stage_changes)
+    cfg = build_config(data)
+    validate(cfg)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    if not jax.config.jax_compilation_cache_dir:
+        enable_compilation_cache()
+    cfg = tiny_config(tmp_path_factory.mktemp("runs"))
+    stage = cfg.stages[0]
+    return cfg, make_train(stage, net_config(cfg, stage))
+
+
+def leaves_equal(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    assert jax.tree.structure(a) == jax.tree.structure(b)
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def test_chunks_run_under_jit_without_retracing(tiny):
+    cfg, trainer = tiny
+    state = trainer.init_state(jax.random.PRNGKey(0))
+    metrics = []
+    for _ in range(3):  # chex.assert_max_traces(n=1) on the chunk raises on a second trace
+        state, m = trainer.chunk(state)
+        metrics.append(jax.device_get(m))
+    assert trainer.chunk._cache_size() == 1
+    assert int(state.iteration) == 3 * CHUNK and int(state.buffer.total) == 3 * CHUNK
+    chex.assert_shape(metrics[0]["episode_done"], (CHUNK, 4))
+    chex.assert_shape(metrics[0]["loss"], (CHUNK,))
+    loss = np.concatenate([m["loss"] for m in metrics])
+    assert np.isnan(loss[0]) and np.isfinite(loss[-CHUNK:]).all()  # learning starts after 2 rows
+    assert int(state.grad_steps) == int(np.isfinite(loss).sum())
+    done = np.concatenate([m["episode_done"] for m in metrics])
+    assert done.sum() >= 4  # max_steps 12: every env finished an episode
+    eps = np.concatenate([m["epsilon"] for m in metrics])
+    np.testing.assert_allclose(eps[0], 0.6, rtol=1e-6)
+    assert np.all(np.diff(eps) < 0)  # eps decays per env step (Table III, read as max(eps_min, ...))
+
+
+def test_loss_falls_on_a_fixed_batch(tiny):
+    _, trainer = tiny
+    rng = np.random.default_rng(0)
+    b = 64
+    obs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)) * [5.0, 1.0, 0.5, 0.5], jnp.float32)}
+    nobs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)) * [5.0, 1.0, 0.5, 0.5], jnp.float32)}
+    batch = {"obs": obs, "next_obs": nobs,
+             "action": jnp.asarray(rng.integers(0, trainer.env.num_actions, b), jnp.int32),
+             "reward": jnp.asarray(rng.normal(size=b) * 3.0, jnp.float32),
+             "done": jnp.asarray(rng.random(b) < 0.2)}
+    params = trainer.net.init(jax.random.PRNGKey(1), obs)["params"]
+    opt_state = trainer.tx.init(params)
+    target = params
+    trainable = jax.tree.map(lambda _: jnp.asarray(True), params)
+    losses = []
+    p, steps = params, jnp.zeros((), jnp.int32)
+    for _ in range(150):
+        # target held fixed: this is a regression on fixed targets, so the loss must fall
+        p, _, opt_state, steps, loss, _ = trainer.update(p, target, opt_state, trainable, jnp.zeros((), jnp.int32), batch)
+        losses.append(float(loss))
+    assert losses[-1] < 0.3 * losses[0], losses[::25]
+
+
+def test_frozen_modules_unchanged_after_a_stage(tiny, tmp_path):
+    _, trainer = tiny
+    cfg = tiny_config(tmp_path, stages=[{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"]}])
+    run_dir = tmp_path / "run"
+    for i in range(2):
+        result = run_stage(run_dir, cfg, i, StopFlag(), progress=False, trainer=trainer)
+        assert not result.get("interrupted")
+    a = ckpt_lib.load_params(run_dir / "a")
+    b = ckpt_lib.load_params(run_dir / "b")
+    assert leaves_equal(a["pose"], b["pose"]), "the frozen, loaded pose module changed"
+    k_params = jax.random.split(stage_key(cfg, 1))[1]  # how run_stage draws stage b's fresh parameters
+    b0 = jax.device_get(initial_params(run_dir, cfg, cfg.stages[1], trainer.net_cfg, k_params))
+    assert leaves_equal(b0["pose"], a["pose"])  # loaded from stage a ...
+    assert not leaves_equal(b0["policy"], b["policy"])  # ... while the policy did train in stage b
+    for name in ("episodes.csv", "iterations.csv", "done.json"):
+        assert (run_dir / "b" / name).exists()
+    with (run_dir / "b" / "iterations.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 2 * CHUNK
+
+
+def test_checkpoint_round_trip(tiny, tmp_path):
+    _, trainer = tiny
+    state = trainer.init_state(jax.random.PRNGKey(3))
+    state, _ = trainer.chunk(state)
+    saver = ckpt_lib.StageCheckpointer(tmp_path / "s")
+    saver.save(CHUNK, state, {"iteration": CHUNK, "note": "x"})
+    restored, meta = saver.restore(state)
+    assert meta["iteration"] == CHUNK and meta["note"] == "x"
+    assert leaves_equal(jax.device_get(state), restored)
+    params = ckpt_lib.load_params(tmp_path / "s")
+    assert leaves_equal(jax.device_get(state.params), params)
+
+
+def test_resume_equals_uninterrupted(tiny, tmp_path):
+    _, trainer = tiny
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK)
+    full, parts = tmp_path / "full", tmp_path / "parts"
+    run_stage(full, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    stop = StopFlag()
+    stop.requested = True  # as if Ctrl-C came during the first chunk: save after it and return
+    first = run_stage(parts, cfg, 0, stop, progress=False, trainer=trainer)
+    assert first["interrupted"] and first["iteration"] == CHUNK
+    assert not (parts / "a" / "done.json").exists()
+    run_stage(parts, cfg, 0, StopFlag(), progress=False, trainer=trainer)  # resumes from the checkpoint
+
+    like = jax.device_get(trainer.init_state(jax.random.PRNGKey(0)))
+    s_full, _ = ckpt_lib.StageCheckpointer(full / "a").restore(like)
+    s_parts, _ = ckpt_lib.StageCheckpointer(parts / "a").restore(like)
+    assert int(s_full.iteration) == 3 * CHUNK
+    assert leaves_equal(s_full, s_parts), "resumed run differs from the uninterrupted one"
+    for name in ("episodes.csv", "iterations.csv"):
+        rows = []
+        for d in (full, parts):
+            with (d / "a" / name).open() as f:
+                rows.append([{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)])
+        assert rows[0] == rows[1], name
+
+
+def test_greedy_evaluation_records(tiny):
+    _, trainer = tiny
+    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
+    recs = evaluate_policy(trainer.env, trainer.net, params, jax.random.PRNGKey(5), 3)
+    again = evaluate_policy(trainer.env, trainer.net, params, jax.random.PRNGKey(5), 3)
+    for k in OUTCOMES + ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance"):
+        assert recs[k].shape == (3,), k
+        np.testing.assert_array_equal(recs[k], again[k])  # deterministic per key
+    assert recs["finished"].all() and (recs["episode_length"] <= 12).all()
+    ends = sum(recs[k].astype(int) for k in ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup"))
+    np.testing.assert_array_equal(ends, 1)  # exactly one cause per episode
+    s = summarize(recs)
+    assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
+
+
+# ---------------------------------------------------------------- config errors (no compile)
+def test_bad_key_is_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"batch_sise.*did you mean 'batch_size'"):
+        load_config(STAGE1, ["batch_sise=32"])
+    with pytest.raises(ConfigError, match=r"stages\[0\]\.lerning_rate"):
+        build_config({"stages": [{"lerning_rate": 1e-3}]})
+    with pytest.raises(ConfigError, match=r"net\.lstm_hiden"):
+        load_config(STAGE1, ["net.lstm_hiden=8"])
+
+
+def test_bad_value_is_named():
+    with pytest.raises(ConfigError, match=r"gamma: must be in \[0, 1\)"):
+        load_config(STAGE1, ["gamma=1.5"])
+    with pytest.raises(ConfigError, match=r"num_envs: expected an integer"):
+        load_config(STAGE1, ["num_envs=many"])
+    with pytest.raises(ConfigError, match=r"target_update"):
+        load_config(STAGE1, ["stages.0.target_update=sometimes"])
+    with pytest.raises(ConfigError, match=r"iterations: must be a multiple of chunk_iterations"):
+        load_config(STAGE1, ["stages.0.iterations=1001"])
+    with pytest.raises(ConfigError, match=r"scenario"):
+        load_config(STAGE1, ["stages.0.scenario=no_such_scene"])
+
+
+def test_missing_checkpoint_is_named(tmp_path):
+    missing = tmp_path / "nothing_here"
+    data = json.loads(json.dumps(TINY))
+    data["stages"] = [{"name": "b", "load": {"pose": str(missing)}, "freeze": ["pose"]}]
+    with pytest.raises(ConfigError, match=r"load\.pose: no checkpoint at"):
+        validate(build_config(data))
+    data["stages"] = [{"name": "b", "freeze": ["pose"]}]
+    with pytest.raises(ConfigError, match=r"freeze: module 'pose' is frozen but not loaded"):
+        validate(build_config(data))
+
+
+def test_cli_reports_config_errors_before_compiling(monkeypatch, capsys):
+    from terranav_jax.train import __main__ as cli
+    from terranav_jax.train import run as run_mod
+
+    monkeypatch.setattr(run_mod, "run", lambda *a, **k: pytest.fail("training started on a bad config"))
+    assert cli.main(["--config", str(STAGE1), "gamma=2"]) == 2
+    assert "gamma" in capsys.readouterr().err
+    assert cli.main(["--config", "does/not/exist.yaml"]) == 2
+    assert "does/not/exist.yaml" in capsys.readouterr().err
+    assert cli.main(["--config", str(STAGE1), "--dry-run", "iterations=500", "chunk_iterations=250"]) == 0
+    assert "iterations: 500" in capsys.readouterr().out
+
+
+def test_shipped_configs_validate():
+    from terranav_jax.env import sensors
+
+    names = ["curriculum", "stage1_pose", "stage2_image", "stage3_point", "stage4_full", "nonseparated"]
+    for name in names:
+        path = CONFIG_DIR / f"{name}.yaml"
+        cfg = build_config(__import__("yaml").safe_load(path.read_text()))
+        needs_sensors = any(set(s.modalities) - {"pose"} for s in cfg.stages)
+        if needs_sensors and not hasattr(sensors, "SensorConfig"):
+            continue  # the sensors package is not there yet
+        validate(cfg, check_sources=False)
+    cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False) if hasattr(sensors, "SensorConfig") else None
+    if cfg is not None:
+        assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
+        assert cfg.stages[3].freeze == ("pose", "image", "point") and cfg.net_preset == "cpu"
+
+
+def test_ctrl_c_requests_a_clean_stop_then_aborts():
+    import os
+    import signal
+
+    with StopFlag() as stop:
+        os.kill(os.getpid(), signal.SIGINT)  # first Ctrl-C: only a request (saved after the chunk)
+        assert stop.requested
+        with pytest.raises(KeyboardInterrupt):  # second Ctrl-C: abort at once
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
