@@ -37,10 +37,10 @@ def sensor_config(mode: str, preset: str = "paper"):
     """The env's sensing for a mode: none, depth only, points only, or depth + points."""
     if mode == "physics":
         return None
-    from terranav_jax.env.sensors import sensor_preset
+    from terranav_jax.env.sensors import SensorConfig
 
     modalities = {"depth": ("depth",), "points": ("points",), "full": ("depth", "points")}[mode]
-    return sensor_preset(preset, modalities)
+    return SensorConfig.make(modalities, preset=preset)
 
 
 def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper"):

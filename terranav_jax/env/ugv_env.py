@@ -61,7 +61,9 @@ class EnvConfig:
     actions: tuple[tuple[float, float], ...] | None = None  # None: the lattice action set
     auto_reset: bool = True
     terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
-    sensors: Any = None  # a terranav_jax.env.sensors SensorConfig, or None for pose only
+    # A terranav_jax.env.sensors.SensorConfig (e.g. SensorConfig.make(("depth", "points"))),
+    # or None for pose only: only the enabled modalities are computed and observed.
+    sensors: Any = None
 
     @property
     def substeps(self) -> int:
@@ -158,7 +160,8 @@ class UGVEnv:
         if config.sensors is not None:
             from terranav_jax.env import sensors
 
-            self._sense = sensors.make_sense_fn(config.sensors)
+            cfg = config.sensors
+            self._sense = lambda world, pos, rot, key: sensors.sense(cfg, world.hf, world.obstacles, pos, rot, key)
 
     # ------------------------------------------------------------ sizes
     @property
