@@ -1,0 +1,74 @@
+"""Chunked batching for the heavy per-env sensor functions.
+
+`chunked_vmap(fn, chunk)` returns fn with a custom `jax.vmap` rule: a batch of N envs is
+walked in chunks of ``chunk`` envs with `lax.map` (each chunk vmapped), so a chunk's working
+set stays in cache and memory stays bounded (point-cloud SOR holds a C x C distance matrix
+per env). Unbatched calls run fn directly. Every output is batched.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
+
+
+def pad_batch(x, n_pad):
+    if n_pad == 0:
+        return x
+    return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (n_pad,) + x.shape[1:])], 0)
+
+
+def map_in_chunks(fn, args, chunk: int):
+    """fn vmapped over the leading axis of every leaf of ``args``, chunk envs at a time."""
+    leaves = jax.tree.leaves(args)
+    n = leaves[0].shape[0]
+    chunk = max(1, min(chunk, n))
+    n_chunks = -(-n // chunk)
+    n_pad = n_chunks * chunk - n
+    xs = jax.tree.map(lambda x: pad_batch(x, n_pad).reshape((n_chunks, chunk) + x.shape[1:]), args)
+    out = jax.lax.map(lambda c: jax.vmap(fn)(*c), xs)
+    return jax.tree.map(lambda y: y.reshape((n_chunks * chunk,) + y.shape[2:])[:n], out)
+
+
+def broadcast_unbatched(args, in_batched, axis_size):
+    return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), args, in_batched)
+
+
+def chunked_vmap(fn, chunk: int):
+    @custom_vmap
+    def f(*args):
+        return fn(*args)
+
+    @f.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = broadcast_unbatched(list(args), in_batched, axis_size)
+        out = map_in_chunks(fn, tuple(args), chunk)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return f
+
+
+def staged_vmap(stages):
+    """Compose per-env stages ``[(fn, chunk), ...]``: stage i's outputs (a tuple) are stage
+    i+1's arguments. Unbatched calls run the stages in turn; under `jax.vmap` each stage runs
+    over the whole batch, in chunks of ``chunk`` envs (lax.map) or, for chunk None, as one
+    plain vmap (better for long loops over small per-env arrays, e.g. FPS)."""
+
+    def run(*args):
+        for fn, _ in stages:
+            args = fn(*args)
+        return args
+
+    @custom_vmap
+    def f(*args):
+        return run(*args)
+
+    @f.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        args = tuple(broadcast_unbatched(list(args), in_batched, axis_size))
+        for fn, chunk in stages:
+            args = jax.vmap(fn)(*args) if chunk is None else map_in_chunks(fn, args, chunk)
+        return args, jax.tree.map(lambda _: True, args)
+
+    return f

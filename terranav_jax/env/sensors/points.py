@@ -1,0 +1,269 @@
+"""Local point cloud P_C (paper III-A-2-a): map points in a crop box, SOR, then FPS.
+
+Pipeline for one env (all shapes static; validity masks instead of dynamic sizes):
+
+1. *Map points* (the paper's A-LOAM map stands for the complete surface, not a line-of-sight
+   scan). Terrain: a ``grid`` x ``grid`` lattice over the box footprint in the vehicle's
+   HEADING frame (yaw only, gravity aligned), each lattice point lifted onto the exact surface
+   (`geometry.terrain_height`); lattice points under an active obstacle are dropped. Obstacles:
+   the ``obstacle_slots`` active slots nearest to the vehicle each get ``obstacle_points``
+   points on their visible surface (side wall in ``obstacle_levels`` rings of
+   ``obstacle_ring`` points, plus a top cap); side points below the terrain are dropped.
+   The counts are chosen so that a typical pillar (r 0.3 m, 1.5-2 m tall) is sampled about
+   as densely as the terrain lattice: SOR would otherwise take a sparse wall for outliers.
+   Slots farther away cannot reach the crop box in practice and cost nothing.
+2. *Map noise and outliers*: every point moves by N(0, map_noise^2) per axis, and
+   ``n_outliers`` extra points are drawn uniformly in the crop box (deterministic from the key).
+3. *Crop box*: points are expressed in the VEHICLE frame (chassis frame: x forward, y left,
+   z up, origin at the chassis centre) and kept where |x| <= box[0], |y| <= box[1],
+   |z| <= box[2] (the paper's 5 m x 5 m x 6 m CropBox centred on the vehicle).
+4. *Statistical outlier removal* (PCL's StatisticalOutlierRemoval): for each valid point the
+   mean distance to its ``sor_k`` nearest valid neighbours; a point is dropped when that exceeds
+   mean + ``sor_alpha`` * std over the valid points. Exact brute force (C x C distances).
+5. *Farthest-point sampling* to ``n_points``: start at the kept point nearest the vehicle
+   origin, then repeatedly take the kept point farthest from those taken (`lax.fori_loop`).
+   If fewer than n_points survive, the tail repeats already-taken points and ``mask`` is False
+   there (duplicates do not change a max-pooled PointNet feature).
+
+In the vehicle frame the wheels' contact plane is z = -(0.08 + 0.15) = -0.23 m
+(`WHEEL_PLANE_Z`): flat ground under a level vehicle lies on it, pits below it, obstacles
+above it.
+
+Cost is dominated by SOR (C^2) and FPS (n_points * C), C = grid^2 + K * obstacle_points +
+n_outliers candidates; see `PointConfig.paper` / `PointConfig.cpu`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from terranav_jax.env.sensors.batching import staged_vmap
+from terranav_jax.env.sensors.geometry import inside_obstacles, terrain_height
+from terranav_jax.env.world import BOX
+
+WHEEL_PLANE_Z = -0.23  # wheel contact plane in the chassis frame (wheel centre -0.08, radius 0.15)
+
+
+@dataclasses.dataclass(frozen=True)
+class PointConfig:
+    n_points: int = 128
+    grid: int = 14
+    obstacle_slots: int = 3  # nearest active slots that are sampled
+    obstacle_ring: int = 6  # side-wall points per ring
+    obstacle_levels: int = 5  # rings per slot
+    obstacle_top: int = 3  # top-cap points per slot (centre first)
+    box: tuple[float, float, float] = (2.5, 2.5, 3.0)  # half extents (5 x 5 x 6 m)
+    map_noise: float = 0.02
+    n_outliers: int = 8
+    sor_k: int = 4
+    sor_alpha: float = 1.0
+    env_chunk: int = 16
+
+    @staticmethod
+    def paper() -> "PointConfig":
+        """1024 points from 32 x 32 terrain + 3 x 128 obstacle candidates (+16 outliers)."""
+        return PointConfig(
+            n_points=1024,
+            grid=32,
+            obstacle_ring=12,
+            obstacle_levels=10,
+            obstacle_top=8,
+            n_outliers=16,
+            env_chunk=4,
+        )
+
+    @staticmethod
+    def cpu() -> "PointConfig":
+        """128 points from 14 x 14 terrain + 3 x 33 obstacle candidates (+8 outliers)."""
+        return PointConfig()
+
+    @property
+    def obstacle_points(self) -> int:
+        return self.obstacle_ring * self.obstacle_levels + self.obstacle_top
+
+    def n_candidates(self, n_slots: int) -> int:
+        """Candidate count C (SOR costs C^2, FPS n_points * C per env)."""
+        return self.grid * self.grid + min(n_slots, self.obstacle_slots) * self.obstacle_points + self.n_outliers
+
+    def __post_init__(self):
+        if self.obstacle_ring < 1 or self.obstacle_levels < 0 or self.obstacle_top < 0:
+            raise ValueError("PointConfig obstacle layout counts must be non-negative (ring >= 1)")
+        if self.sor_k < 1:
+            raise ValueError("PointConfig.sor_k must be >= 1")
+
+
+# ----------------------------------------------------------------------------- candidates
+def _obstacle_layout(cfg: PointConfig):
+    """Static per-slot layout: (angle, level fraction or -1 for the top cap, cap radius frac)."""
+    n_ring, n_top = cfg.obstacle_ring, cfg.obstacle_top
+    ang, lev, rad = [], [], []
+    for lvl in range(cfg.obstacle_levels):
+        for i in range(n_ring):
+            ang.append(2 * np.pi * (i + 0.5 * (lvl % 2)) / n_ring)
+            lev.append((lvl + 0.5) / cfg.obstacle_levels)
+            rad.append(1.0)
+    for i in range(n_top):
+        ang.append(0.0 if i == 0 else 2 * np.pi * (i - 1) / max(n_top - 1, 1))
+        rad.append(0.0 if i == 0 else 0.6)
+        lev.append(-1.0)
+    return np.array(ang, np.float32), np.array(lev, np.float32), np.array(rad, np.float32)
+
+
+def nearest_slots(cfg: PointConfig, obstacles, xy):
+    """Indices of the ``obstacle_slots`` active slots whose footprint is nearest to xy."""
+    k = obstacles.pos.shape[0]
+    d = jnp.hypot(obstacles.pos[:, 0] - xy[0], obstacles.pos[:, 1] - xy[1]) - jnp.max(obstacles.size[:, :2], -1)
+    d = jnp.where(obstacles.active, d, jnp.inf)
+    m = min(cfg.obstacle_slots, k)
+    return jax.lax.top_k(-d, m)[1]
+
+
+def obstacle_surface_points(cfg: PointConfig, obstacles, slots=None):
+    """(M * P, 3) world points on the side wall and top cap of each slot in ``slots`` (all
+    slots if None), and their validity (active slots only)."""
+    if slots is not None:
+        obstacles = jax.tree.map(lambda a: a[slots], obstacles)
+    ang, lev, rad = (jnp.asarray(a) for a in _obstacle_layout(cfg))
+    ca, sa = jnp.cos(ang), jnp.sin(ang)
+
+    def one(pos, size, yaw, kind, active):
+        box = kind == BOX
+        # box: the ray from the centre at angle a meets the rectangle at scale 1/max(|c|/hx, |s|/hy)
+        scale = 1.0 / jnp.maximum(jnp.abs(ca) / size[0], jnp.abs(sa) / size[1])
+        lx = jnp.where(box, ca * scale, ca * size[0]) * rad
+        ly = jnp.where(box, sa * scale, sa * size[0]) * rad
+        c, s = jnp.cos(yaw), jnp.sin(yaw)
+        wx = pos[0] + c * lx - s * ly
+        wy = pos[1] + s * lx + c * ly
+        z_top = pos[2] + size[2]
+        wz = jnp.where(lev < 0, z_top, pos[2] - size[2] + lev * 2 * size[2])
+        return jnp.stack([wx, wy, wz], -1), jnp.broadcast_to(active, ang.shape)
+
+    pts, ok = jax.vmap(one)(obstacles.pos, obstacles.size, obstacles.yaw, obstacles.kind, obstacles.active)
+    return pts.reshape(-1, 3), ok.reshape(-1)
+
+
+def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
+    """(C, 3) candidate points in the vehicle frame (noise and outliers included) and validity."""
+    R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+    pos = jnp.asarray(chassis_pos, jnp.float32)
+    hx = R[0, 0]
+    hy = R[1, 0]
+    inv = jax.lax.rsqrt(jnp.maximum(hx * hx + hy * hy, 1e-12))
+    hx, hy = hx * inv, hy * inv
+    g = (np.arange(cfg.grid, dtype=np.float32) + 0.5) / cfg.grid * 2.0 - 1.0
+    U, V = np.meshgrid(g * cfg.box[0], g * cfg.box[1])
+    U, V = jnp.asarray(U.ravel()), jnp.asarray(V.ravel())
+    wx = pos[0] + hx * U - hy * V
+    wy = pos[1] + hy * U + hx * V
+    wz = terrain_height(hf, wx, wy)
+    t_ok = wz > -1e3  # on the field
+    pts = [jnp.stack([wx, wy, wz], -1)]
+    oks = [t_ok]
+    if obstacles is not None:
+        t_ok = t_ok & ~inside_obstacles(obstacles, wx, wy, wz, margin=0.02)
+        oks = [t_ok]
+        op, o_ok = obstacle_surface_points(cfg, obstacles, nearest_slots(cfg, obstacles, pos))
+        o_ok = o_ok & (op[:, 2] >= terrain_height(hf, op[:, 0], op[:, 1]) - 0.02)
+        pts.append(op)
+        oks.append(o_ok)
+    P = jnp.concatenate(pts, 0)
+    ok = jnp.concatenate(oks, 0)
+    k_noise, k_out = jax.random.split(key)
+    P = P + cfg.map_noise * jax.random.normal(k_noise, P.shape, jnp.float32)
+    # to the vehicle frame: R^T (p - pos)
+    d = P - pos
+    Pv = jnp.stack([d[:, 0] * R[0, k] + d[:, 1] * R[1, k] + d[:, 2] * R[2, k] for k in range(3)], -1)
+    if cfg.n_outliers > 0:
+        box = jnp.asarray(cfg.box, jnp.float32)
+        out = jax.random.uniform(k_out, (cfg.n_outliers, 3), jnp.float32, -1.0, 1.0) * box
+        Pv = jnp.concatenate([Pv, out], 0)
+        ok = jnp.concatenate([ok, jnp.ones(cfg.n_outliers, bool)], 0)
+    inbox = jnp.all(jnp.abs(Pv) <= jnp.asarray(cfg.box, jnp.float32), -1)
+    return Pv, ok & inbox
+
+
+# ----------------------------------------------------------------------------- SOR / FPS
+def sor_mask(cfg: PointConfig, P, valid):
+    """Statistical outlier removal: the valid points that survive (C,) bool.
+
+    Exact k nearest neighbours by brute force: squared distances from one (C, 3) x (3, C)
+    matmul, then ``sor_k`` passes of a row-wise min above the previous pass's value (a
+    fori_loop of "row min, then mask it out"; ~4x cheaper than lax.top_k on XLA:CPU). Exactly
+    tied distances are removed together (they count once).
+    """
+    C = P.shape[0]
+    r2 = jnp.sum(P * P, -1)
+    d2 = jnp.maximum(r2[:, None] + r2[None, :] - 2.0 * (P @ P.T), 0.0)
+    bad = ~(valid[:, None] & valid[None, :]) | jnp.eye(C, dtype=bool)
+    d2 = jnp.where(bad, jnp.inf, d2)
+    k = min(cfg.sor_k, C - 1)
+
+    def body(_, c):
+        d2, acc = c
+        m = jnp.min(d2, -1)
+        return jnp.where(d2 <= m[:, None], jnp.inf, d2), acc + jnp.sqrt(m)
+
+    _, acc = jax.lax.fori_loop(0, k, body, (d2, jnp.zeros((C,), jnp.float32)))
+    md = acc / k
+    fin = valid & jnp.isfinite(md)
+    n = jnp.maximum(jnp.sum(fin), 1)
+    mu = jnp.sum(jnp.where(fin, md, 0.0)) / n
+    var = jnp.sum(jnp.where(fin, (md - mu) ** 2, 0.0)) / n
+    return fin & (md <= mu + cfg.sor_alpha * jnp.sqrt(var))
+
+
+def farthest_point_sampling(P, valid, n: int):
+    """Indices (n,) of FPS over the valid rows of P (C, 3), and the count of distinct picks."""
+    C = P.shape[0]
+    r2 = jnp.sum(P * P, -1)
+    first = jnp.argmin(jnp.where(valid, r2, jnp.inf)).astype(jnp.int32)
+    min_d = jnp.where(valid, jnp.inf, -1.0)
+    idx = jnp.zeros((n,), jnp.int32).at[0].set(first)
+    iota = jnp.arange(C, dtype=jnp.int32)
+    X, Y, Z = P[:, 0], P[:, 1], P[:, 2]
+
+    def body(i, c):
+        min_d, idx, last = c
+        p = P[last]
+        d2 = (X - p[0]) ** 2 + (Y - p[1]) ** 2 + (Z - p[2]) ** 2
+        min_d = jnp.minimum(min_d, d2)
+        # argmax as max + min-index: two plain reductions, ~2.5x faster than XLA:CPU's argmax
+        nxt = jnp.min(jnp.where(min_d >= jnp.max(min_d), iota, C)).astype(jnp.int32)
+        return min_d, idx.at[i].set(nxt), nxt
+
+    _, idx, _ = jax.lax.fori_loop(1, n, body, (min_d, idx, first))
+    n_valid = jnp.minimum(jnp.sum(valid), n)
+    return idx, n_valid
+
+
+def _stage_sor(cfg, hf, obstacles, chassis_pos, chassis_xmat, key):
+    P, ok = map_points(cfg, hf, obstacles, chassis_pos, chassis_xmat, key)
+    return P, sor_mask(cfg, P, ok)
+
+
+def _stage_fps(cfg, P, keep):
+    idx, n_valid = farthest_point_sampling(P, keep, cfg.n_points)
+    return P[idx].astype(jnp.float32), jnp.arange(cfg.n_points) < n_valid
+
+
+_FNS: dict = {}
+
+
+def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
+    """P_C of one env: (points (n_points, 3) float32 in the vehicle frame, mask (n_points,) bool).
+
+    Jittable; under `jax.vmap` the map + SOR stage walks the batch in chunks of
+    ``cfg.env_chunk`` envs (its distance matrix is C x C per env) and FPS runs over the whole
+    batch at once (its loop carries only (C,) per env).
+    """
+    fn = _FNS.get(cfg)
+    if fn is None:
+        fn = _FNS[cfg] = staged_vmap(
+            [(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk), (lambda *a: _stage_fps(cfg, *a), None)]
+        )
+    return fn(hf, obstacles, jnp.asarray(chassis_pos, jnp.float32), jnp.asarray(chassis_xmat, jnp.float32), key)

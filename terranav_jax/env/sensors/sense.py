@@ -1,0 +1,98 @@
+"""One call per env step: the modalities a stage uses, and nothing else.
+
+`sense(cfg, hf, obstacles, chassis_pos, chassis_xmat, key)` works on ONE env (unbatched; vmap
+it, the heavy parts batch themselves in cache-sized chunks). It computes only the modalities
+whose config is not None; because the config is static (hashable, pass it as a static
+argument / close over it), a stage without the camera compiles no camera at all.
+
+Returned dict (keys present only for enabled modalities):
+
+* ``depth``  (H, W) float32 ray distances (m), `camera.DepthConfig`;
+* ``d_obs``  () float32, `camera.obstacle_distance` of that image (the r_obs / r_col input);
+* ``points`` (N, 3) float32 P_C in the chassis frame, ``points_mask`` (N,) bool;
+* ``laser``  (n_beams,) float32 ranges (m);
+* ``rgb``    (H, W, 3) float32 in [0, 1].
+
+Poses: ``chassis_pos`` (3,) and ``chassis_xmat`` (3, 3) world-from-chassis (MuJoCo's
+``d.xpos`` / ``d.xmat`` of body ``chassis``). The camera and lidar poses follow from the
+mounting constants `camera.CAMERA_POS` / `CAMERA_ROT` / `LIDAR_POS` (they match ugv.xml).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from terranav_jax.env.sensors.camera import DepthConfig, camera_pose, lidar_pose, obstacle_distance
+from terranav_jax.env.sensors.depth import render_depth
+from terranav_jax.env.sensors.laser import LaserConfig, laser_scan
+from terranav_jax.env.sensors.points import PointConfig, local_points
+from terranav_jax.env.sensors.shading import render_rgb
+
+MODALITIES = ("depth", "points", "laser", "rgb")
+
+
+def _default_kinds():
+    from terranav_jax.env.model import ModelSpec
+
+    return tuple(int(k) for k in ModelSpec().obstacle_kinds)
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    depth: DepthConfig | None = None
+    points: PointConfig | None = None
+    laser: LaserConfig | None = None
+    rgb: DepthConfig | None = None
+
+    @staticmethod
+    def make(modalities=("depth", "points"), preset: str = "cpu", obstacle_kinds=None) -> "SensorConfig":
+        """Config for the given modalities. ``preset``: "cpu" (128 points) or "paper" (1024).
+
+        ``obstacle_kinds``: the static kind of each obstacle slot (CYLINDER / BOX), e.g.
+        ``tuple(spec.obstacle_kinds)`` of the env's ModelSpec; default: ModelSpec()'s. It
+        lets each slot compute only its own solid; the Obstacles passed in must match it.
+        """
+        unknown = set(modalities) - set(MODALITIES)
+        if unknown:
+            raise ValueError(f"unknown modalities {sorted(unknown)}; choose from {MODALITIES}")
+        if preset not in ("cpu", "paper"):
+            raise ValueError(f"preset must be 'cpu' or 'paper', got {preset!r}")
+        kinds = _default_kinds() if obstacle_kinds is None else tuple(int(k) for k in obstacle_kinds)
+        cam = DepthConfig(obstacle_kinds=kinds)
+        return SensorConfig(
+            depth=cam if "depth" in modalities else None,
+            points=(PointConfig.paper() if preset == "paper" else PointConfig.cpu()) if "points" in modalities else None,
+            laser=LaserConfig(obstacle_kinds=kinds) if "laser" in modalities else None,
+            rgb=cam if "rgb" in modalities else None,
+        )
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        return tuple(m for m in MODALITIES if getattr(self, m) is not None)
+
+
+def sense(cfg: SensorConfig, hf, obstacles, chassis_pos, chassis_xmat, key=None) -> dict:
+    """The enabled modalities for one env (see module doc). ``key`` feeds the point cloud's map
+    noise / outliers and the optional depth noise; a fixed key is used when it is None."""
+    chassis_pos = jnp.asarray(chassis_pos, jnp.float32)
+    chassis_xmat = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+    if key is None:
+        key = jax.random.PRNGKey(0)
+    k_depth, k_points = jax.random.split(key)
+    out = {}
+    if cfg.depth is not None or cfg.rgb is not None:
+        cam_pos, cam_xmat = camera_pose(chassis_pos, chassis_xmat)
+    if cfg.depth is not None:
+        depth = render_depth(cfg.depth, hf, obstacles, cam_pos, cam_xmat, k_depth)
+        out["depth"] = depth
+        out["d_obs"] = obstacle_distance(depth, cfg.depth)
+    if cfg.points is not None:
+        out["points"], out["points_mask"] = local_points(cfg.points, hf, obstacles, chassis_pos, chassis_xmat, k_points)
+    if cfg.laser is not None:
+        out["laser"] = laser_scan(cfg.laser, hf, obstacles, *lidar_pose(chassis_pos, chassis_xmat))
+    if cfg.rgb is not None:
+        out["rgb"] = render_rgb(cfg.rgb, hf, obstacles, cam_pos, cam_xmat)
+    return out

@@ -1,0 +1,384 @@
+"""Sensors against MuJoCo's own ray caster (mj_ray / mj_multiRay) and their contracts.
+
+Oracle: `terranav_jax.env.sensors.oracle.mujoco_world` builds the native model of a world
+(write_world) with the vehicle at the given pose; rays exclude the vehicle (chassis body via
+bodyexclude, wheel geoms moved to geom group 3 and left out by geomgroup).
+"""
+
+import chex
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from terranav_jax.env.model import ModelSpec
+from terranav_jax.env.sensors import (
+    WHEEL_PLANE_Z,
+    DepthConfig,
+    LaserConfig,
+    PointConfig,
+    SensorConfig,
+    band_rows,
+    beam_dirs,
+    camera_pose,
+    laser_scan,
+    lidar_pose,
+    local_points,
+    obstacle_distance,
+    pixel_rays,
+    render_depth,
+    render_rgb,
+    sense,
+    z_depth,
+)
+from terranav_jax.env.sensors import oracle
+from terranav_jax.env.sensors import points as PT
+from terranav_jax.env.sensors.shading import SKY
+from terranav_jax.env.sensors.synthetic import RIDE_HEIGHT, euler_to_xmat, random_world
+from terranav_jax.env.world import BOX, CYLINDER, HIDDEN_Z, HeightField, Obstacles, height_at
+
+KINDS = tuple(int(k) for k in ModelSpec().obstacle_kinds)
+TOL = lambda ref: np.maximum(0.02, 0.01 * ref)  # noqa: E731
+
+
+def _worlds(seeds, tilt):
+    ws = [random_world(jax.random.PRNGKey(s), max_tilt_deg=tilt) for s in seeds]
+    return jax.tree.map(lambda *x: jnp.stack(x), *ws)
+
+
+def _at(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def _flat_world(z0=1.0, obstacles=None):
+    hf = HeightField(jnp.full((128, 128), z0, jnp.float32))
+    if obstacles is None:
+        k = len(KINDS)
+        obstacles = Obstacles(
+            pos=jnp.tile(jnp.array([0.0, 0.0, HIDDEN_Z]), (k, 1)),
+            size=jnp.full((k, 3), 0.3),
+            yaw=jnp.zeros(k),
+            kind=jnp.array(KINDS, jnp.int32),
+            active=jnp.zeros(k, bool),
+        )
+    return hf, obstacles
+
+
+def _one_obstacle(kind, pos, size, yaw=0.0, slot=None):
+    k = len(KINDS)
+    slot = KINDS.index(kind) if slot is None else slot
+    p = np.tile([0.0, 0.0, HIDDEN_Z], (k, 1))
+    s = np.full((k, 3), 0.3)
+    p[slot], s[slot] = pos, size
+    act = np.zeros(k, bool)
+    act[slot] = True
+    y = np.zeros(k)
+    y[slot] = yaw
+    return Obstacles(jnp.asarray(p, jnp.float32), jnp.asarray(s, jnp.float32), jnp.asarray(y, jnp.float32), jnp.array(KINDS, jnp.int32), jnp.asarray(act))
+
+
+# ----------------------------------------------------------------------------- camera model
+def test_pixel_rays_convention():
+    cfg = DepthConfig()
+    D = pixel_rays(cfg)
+    chex.assert_shape(D, (100, 100, 3))
+    assert D.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(D, axis=-1), 1.0, atol=1e-6)
+    assert np.all(D[..., 2] < 0)  # looks along -z
+    assert D[0, 50, 1] > 0 > D[-1, 50, 1]  # row 0 is the top
+    assert D[50, 0, 0] < 0 < D[50, -1, 0]  # column 0 is the left
+    # corner pixel centres at the documented fov (square pixels, fovy 60)
+    t = np.tan(np.radians(30))
+    np.testing.assert_allclose(D[0, -1, 0] / -D[0, -1, 2], t * 99 / 100, rtol=1e-5)
+    np.testing.assert_allclose(D[0, -1, 1] / -D[0, -1, 2], t * 99 / 100, rtol=1e-5)
+    # z-depth = ray distance * cos(angle to the axis)
+    np.testing.assert_allclose(np.asarray(z_depth(jnp.ones((100, 100)), cfg)), -D[..., 2], rtol=1e-6)
+
+
+def test_mount_poses_match_mujoco():
+    hf, obs, _, _ = random_world(jax.random.PRNGKey(0))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        R = np.asarray(euler_to_xmat(*rng.uniform(-0.5, 0.5, 3)))
+        pos = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), 2.0])
+        m, d = oracle.mujoco_world(hf, obs, pos, R)
+        cp, cR = oracle.camera_pose_mj(m, d)
+        jp, jR = camera_pose(jnp.asarray(pos), jnp.asarray(R))
+        np.testing.assert_allclose(np.asarray(jp), cp, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(jR), cR, atol=1e-5)
+        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar")
+        lp, lR = lidar_pose(jnp.asarray(pos), jnp.asarray(R))
+        np.testing.assert_allclose(np.asarray(lp), d.site_xpos[sid], atol=1e-5)
+        np.testing.assert_allclose(np.asarray(lR).ravel(), d.site_xmat[sid], atol=1e-5)
+        # camera fov in the model matches the config
+        assert m.cam_fovy[0] == DepthConfig().fovy_deg
+
+
+# ----------------------------------------------------------------------------- depth
+SEEDS = (11, 12, 13, 14, 15)
+
+
+@pytest.fixture(scope="module")
+def depth_states():
+    worlds = _worlds(SEEDS, tilt=20.0)
+    hf, obs, pos, R = worlds
+    cam_pos, cam_xmat = jax.vmap(camera_pose)(pos, R)
+    refs = []
+    for i in range(len(SEEDS)):
+        m, d = oracle.mujoco_world(*_at(worlds, i))
+        refs.append(oracle.mujoco_depth(DepthConfig(), m, d))
+    return hf, obs, cam_pos, cam_xmat, np.stack(refs)
+
+
+@pytest.mark.parametrize("method", ["columns", "reference"])
+def test_depth_against_mj_ray(depth_states, method):
+    hf, obs, cam_pos, cam_xmat, refs = depth_states
+    cfg = DepthConfig(method=method, obstacle_kinds=KINDS)
+    imgs = np.asarray(jax.jit(jax.vmap(lambda *a: render_depth(cfg, *a)))(hf, obs, cam_pos, cam_xmat))
+    ok = np.abs(imgs - refs) <= TOL(refs)
+    rates = ok.mean(axis=(1, 2))
+    print(f"{method}: share of pixels within max(2 cm, 1%) of mj_ray per state: {np.round(rates, 5)}, all {ok.mean():.5f}")
+    assert ok.mean() >= 0.99 and rates.min() >= 0.985
+    # the states are not trivial: terrain, obstacles and sky all appear
+    assert (refs < 10).mean() > 0.5 and (refs >= 10).any()
+
+
+def test_depth_level_camera_is_exact():
+    worlds = _worlds((21, 22), tilt=0.0)
+    hf, obs, pos, R = worlds
+    cfg = DepthConfig(obstacle_kinds=KINDS)
+    cam_pos, cam_xmat = jax.vmap(camera_pose)(pos, R)
+    imgs = np.asarray(jax.jit(jax.vmap(lambda *a: render_depth(cfg, *a)))(hf, obs, cam_pos, cam_xmat))
+    for i in range(2):
+        m, d = oracle.mujoco_world(*_at(worlds, i))
+        ref = oracle.mujoco_depth(cfg, m, d)
+        ok = np.abs(imgs[i] - ref) <= TOL(ref)
+        assert ok.mean() >= 0.999, ok.mean()
+
+
+def test_depth_unbatched_equals_batched_and_no_retrace(depth_states):
+    hf, obs, cam_pos, cam_xmat, _ = depth_states
+    cfg = DepthConfig(obstacle_kinds=KINDS)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def one(hf, obs, p, R):
+        return render_depth(cfg, hf, obs, p, R)
+
+    a = one(*_at((hf, obs, cam_pos, cam_xmat), 0))
+    b = one(*_at((hf, obs, cam_pos, cam_xmat), 1))
+    chex.assert_shape([a, b], (100, 100))
+    chex.assert_type([a, b], jnp.float32)
+    batched = jax.jit(jax.vmap(lambda *x: render_depth(cfg, *x)))(hf, obs, cam_pos, cam_xmat)
+    chex.assert_shape(batched, (len(SEEDS), 100, 100))
+    np.testing.assert_allclose(np.asarray(batched[1]), np.asarray(b), atol=1e-4)
+    assert float(jnp.min(a)) >= 0.0 and float(jnp.max(a)) <= cfg.max_range
+
+
+def test_depth_band_flat_ground_and_obstacle_distance():
+    cfg = DepthConfig(obstacle_kinds=KINDS)
+    assert band_rows(cfg) == 55
+    f = jax.jit(lambda hf, obs, p, R: render_depth(cfg, hf, obs, *camera_pose(p, R)))
+    hf, obs = _flat_world(1.0)
+    for ride in (RIDE_HEIGHT - 0.03, RIDE_HEIGHT, RIDE_HEIGHT + 0.1):
+        for yaw in (0.0, 2.0):
+            pos = jnp.array([1.0, -2.0, 1.0 + ride])
+            img = f(hf, obs, pos, euler_to_xmat(yaw, 0.0, 0.0))
+            assert float(obstacle_distance(img, cfg)) >= 5.0  # flat ground is never an obstacle
+            assert float(img.min()) < 1.0  # ... although the image's bottom sees it within ~1 m
+    # a pillar 3 m ahead: d_obs is the distance to its face along the nearest band pixel
+    obs = _one_obstacle(CYLINDER, (4.0, -2.0, 1.5), (0.3, 0.3, 1.0))
+    img = f(hf, obs, jnp.array([1.0, -2.0, 1.0 + RIDE_HEIGHT]), jnp.eye(3))
+    d_obs = float(obstacle_distance(img, cfg))
+    assert abs(d_obs - (4.0 - 0.3 - 1.42)) < 0.02, d_obs
+
+
+def test_depth_noise_is_optional():
+    hf, obs, pos, R = random_world(jax.random.PRNGKey(3))
+    cp, cR = camera_pose(pos, R)
+    clean = render_depth(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR, jax.random.PRNGKey(1))
+    same = render_depth(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR)
+    np.testing.assert_array_equal(np.asarray(clean), np.asarray(same))  # off by default
+    cfg = DepthConfig(obstacle_kinds=KINDS, noise_std=0.02, noise_dropout=0.01)
+    noisy = render_depth(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
+    again = render_depth(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
+    np.testing.assert_array_equal(np.asarray(noisy), np.asarray(again))
+    assert float(jnp.mean(jnp.abs(noisy - clean))) > 1e-3
+    assert float(noisy.min()) >= 0 and float(noisy.max()) <= cfg.max_range
+
+
+# ----------------------------------------------------------------------------- laser
+def test_laser_against_mj_ray():
+    cfg = LaserConfig(obstacle_kinds=KINDS)
+    worlds = _worlds(range(30, 36), tilt=15.0)
+    hf, obs, pos, R = worlds
+    sp, sR = jax.vmap(lidar_pose)(pos, R)
+    scans = np.asarray(jax.jit(jax.vmap(lambda *a: laser_scan(cfg, *a)))(hf, obs, sp, sR))
+    chex.assert_shape(scans, (6, 10))
+    assert scans.dtype == np.float32
+    for i in range(6):
+        m, d = oracle.mujoco_world(*_at(worlds, i))
+        sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar")
+        dirs = beam_dirs(cfg) @ d.site_xmat[sid].reshape(3, 3).T
+        ref, _ = oracle.cast(m, d, d.site_xpos[sid], dirs)
+        ref = np.minimum(np.nan_to_num(ref, nan=cfg.max_range), cfg.max_range)
+        np.testing.assert_allclose(scans[i], ref, atol=1e-3)
+    assert (scans < cfg.max_range).mean() > 0.3  # beams do hit things
+    # beam 0 points right, the last one left, in the chassis frame
+    B = beam_dirs(cfg)
+    assert B[0, 1] < -0.99 and B[-1, 1] > 0.99
+
+
+# ----------------------------------------------------------------------------- points
+def _surface_residual(pt, obs):
+    """Distance of a world point to the nearest active obstacle's surface (inf if none)."""
+    best = np.inf
+    for k in range(obs.pos.shape[0]):
+        if not bool(obs.active[k]):
+            continue
+        p, s, yaw = np.asarray(obs.pos[k]), np.asarray(obs.size[k]), float(obs.yaw[k])
+        r = pt - p
+        if int(obs.kind[k]) == BOX:
+            c, sn = np.cos(yaw), np.sin(yaw)
+            r = np.array([c * r[0] + sn * r[1], -sn * r[0] + c * r[1], r[2]])
+            q = np.abs(r) - s
+            sd = np.linalg.norm(np.maximum(q, 0)) + min(q.max(), 0)
+        else:
+            q = np.array([np.hypot(r[0], r[1]) - s[0], abs(r[2]) - s[2]])
+            sd = np.linalg.norm(np.maximum(q, 0)) + min(q.max(), 0)
+        best = min(best, abs(sd))
+    return best
+
+
+def test_points_on_surface_and_in_box():
+    cfg = PointConfig(map_noise=0.0, n_outliers=0)
+    worlds = _worlds((41, 42), tilt=10.0)
+    f = jax.jit(jax.vmap(lambda *a: local_points(cfg, *a)))
+    pts, mask = f(*worlds, jax.random.split(jax.random.PRNGKey(0), 2))
+    chex.assert_shape(pts, (2, cfg.n_points, 3))
+    chex.assert_shape(mask, (2, cfg.n_points))
+    chex.assert_type(pts, jnp.float32)
+    for i in range(2):
+        hf, obs, pos, R = _at(worlds, i)
+        m, d = oracle.mujoco_world(hf, obs, pos, R)
+        P = np.asarray(pts[i])[np.asarray(mask[i])]
+        assert len(P) == cfg.n_points
+        assert np.all(np.abs(P) <= np.array(cfg.box) + 1e-5)  # inside the crop box (vehicle frame)
+        W = P @ np.asarray(R).T + np.asarray(pos)  # back to the world
+        # straight down from above each point: the first surface is the point itself for terrain
+        # and obstacle-top points; side-wall points lie on their solid's surface
+        down = oracle.cast_each(m, d, W + np.array([0, 0, 20.0]), np.tile([0, 0, -1.0], (len(W), 1)))
+        on_top = np.abs(down - 20.0) < 2e-3
+        on_wall = np.array([_surface_residual(w, obs) < 2e-3 for w in W])
+        assert np.all(on_top | on_wall)
+        n_terrain = np.sum(np.abs(W[:, 2] - np.asarray(height_at(hf, W[:, 0], W[:, 1]))) < 2e-3)
+        assert n_terrain > 0.5 * len(W)
+
+
+def test_fps_distinct_and_covering():
+    P = jax.random.uniform(jax.random.PRNGKey(0), (1500, 3), minval=-1.0, maxval=1.0) * jnp.array([2.5, 2.5, 0.5])
+    valid = jnp.ones(1500, bool).at[::7].set(False)
+    idx, n = jax.jit(PT.farthest_point_sampling, static_argnums=2)(P, valid, 64)
+    idx = np.asarray(idx)
+    assert int(n) == 64 and len(set(idx.tolist())) == 64 and np.all(np.asarray(valid)[idx])
+    Pn, S = np.asarray(P)[np.asarray(valid)], np.asarray(P)[idx]
+    cover = np.sqrt(((Pn[:, None] - S[None]) ** 2).sum(-1)).min(1).max()
+    pair = np.sqrt(((S[:, None] - S[None]) ** 2).sum(-1)) + np.eye(64) * 1e9
+    assert cover <= pair.min() + 1e-5  # FPS: covering radius <= min spacing of the picks
+    for sx in (-1, 1):  # every quadrant of the box is covered
+        for sy in (-1, 1):
+            assert np.any((np.sign(S[:, 0]) == sx) & (np.sign(S[:, 1]) == sy))
+    # fewer valid points than requested: all of them, then a masked tail
+    idx2, n2 = PT.farthest_point_sampling(P, jnp.arange(1500) < 10, 64)
+    assert int(n2) == 10 and set(np.asarray(idx2)[:10].tolist()) == set(range(10))
+
+
+def test_sor_removes_injected_outliers():
+    cfg = PointConfig()
+    g = (np.arange(14) + 0.5) / 14 * 5 - 2.5
+    X, Y = np.meshgrid(g, g)
+    lattice = np.stack([X.ravel(), Y.ravel(), 0.05 * np.sin(X.ravel())], -1)
+    rng = np.random.default_rng(0)
+    lattice = lattice + rng.normal(0, 0.02, lattice.shape)
+    outliers = np.stack([rng.uniform(-2.5, 2.5, 8), rng.uniform(-2.5, 2.5, 8), rng.choice([-1, 1], 8) * rng.uniform(1.0, 3.0, 8)], -1)
+    P = jnp.asarray(np.concatenate([lattice, outliers]), jnp.float32)
+    keep = np.asarray(jax.jit(lambda P, v: PT.sor_mask(cfg, P, v))(P, jnp.ones(len(P), bool)))
+    assert not keep[-8:].any()
+    assert keep[:-8].mean() >= 0.95
+    # full pipeline: the far injected outliers are gone from P_C
+    cfg = PointConfig(n_outliers=16)
+    hf, obs, pos, R = random_world(jax.random.PRNGKey(5))
+    Pc, ok = PT.map_points(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
+    keep = np.asarray(PT.sor_mask(cfg, Pc, ok))
+    Pc, ok = np.asarray(Pc), np.asarray(ok)
+    legit = Pc[:-16][ok[:-16]]
+    far = [j for j in range(len(Pc) - 16, len(Pc)) if ok[j] and np.sqrt(((legit - Pc[j]) ** 2).sum(-1)).min() > 0.6]
+    assert len(far) >= 3 and not keep[far].any()
+
+
+def test_points_pits_below_obstacles_above_wheel_plane():
+    x = np.linspace(-20, 20, 128)
+    X, Y = np.meshgrid(x, x)
+    z = 1.5 - 0.8 * np.clip(1 - ((X - 1.6) ** 2 + (Y - 1.0) ** 2) / 0.8**2, 0, 1)  # a pit ahead-left
+    hf = HeightField(jnp.asarray(z, jnp.float32))
+    obs = _one_obstacle(BOX, (1.5, -1.5, 1.5 + 0.4), (0.3, 0.3, 0.6), yaw=0.3)
+    pos = jnp.array([0.0, 0.0, 1.5 + RIDE_HEIGHT])
+    pts, mask = local_points(PointConfig(map_noise=0.0, n_outliers=0), hf, obs, pos, jnp.eye(3), jax.random.PRNGKey(0))
+    P = np.asarray(pts)[np.asarray(mask)]
+    near_pit = np.hypot(P[:, 0] - 1.6, P[:, 1] - 1.0) < 0.5
+    near_box = (np.abs(P[:, 0] - 1.5) < 0.4) & (np.abs(P[:, 1] + 1.5) < 0.4)
+    flat = ~near_box & (np.hypot(P[:, 0] - 1.6, P[:, 1] - 1.0) > 1.3) & (np.hypot(P[:, 0] - 1.5, P[:, 1] + 1.5) > 0.9)
+    assert near_pit.sum() >= 2 and np.all(P[near_pit, 2] < WHEEL_PLANE_Z - 0.2)
+    assert near_box.sum() >= 2 and np.any(P[near_box, 2] > 0.3)
+    np.testing.assert_allclose(P[flat, 2], WHEEL_PLANE_Z, atol=0.02)
+
+
+# ----------------------------------------------------------------------------- rgb / sense
+def test_rgb_image():
+    cfg = DepthConfig(obstacle_kinds=KINDS)
+    hf, obs, pos, R = random_world(jax.random.PRNGKey(1))
+    cp, cR = camera_pose(pos, R)
+    rgb = np.asarray(jax.jit(lambda *a: render_rgb(cfg, *a))(hf, obs, cp, cR))
+    depth = np.asarray(render_depth(cfg, hf, obs, cp, cR))
+    chex.assert_shape(rgb, (100, 100, 3))
+    assert rgb.dtype == np.float32 and rgb.min() >= 0 and rgb.max() <= 1
+    sky = depth >= cfg.max_range
+    assert sky.any() and np.allclose(rgb[sky], SKY)
+    assert rgb[~sky].std(axis=0).max() > 0.02  # shading varies over the surfaces
+
+
+def test_sense_pays_only_for_enabled_modalities():
+    hf, obs, pos, R = random_world(jax.random.PRNGKey(2))
+    key = jax.random.PRNGKey(0)
+    laser_only = SensorConfig.make(("laser",))
+    out = sense(laser_only, hf, obs, pos, R, key)
+    assert set(out) == {"laser"}
+    jaxpr = str(jax.make_jaxpr(lambda *a: sense(laser_only, *a))(hf, obs, pos, R, key))
+    assert "custom_vmap" not in jaxpr  # neither camera nor point cloud was built
+    both = SensorConfig.make(("depth", "points"))
+    assert set(sense(both, hf, obs, pos, R, key)) == {"depth", "d_obs", "points", "points_mask"}
+    with pytest.raises(ValueError):
+        SensorConfig.make(("sonar",))
+
+
+def test_sense_vmapped_shapes_and_no_retrace():
+    cfg = SensorConfig.make(("depth", "points", "laser", "rgb"))
+    worlds = _worlds((51, 52, 53), tilt=10.0)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(hf, obs, pos, R, keys):
+        return jax.vmap(lambda *a: sense(cfg, *a))(hf, obs, pos, R, keys)
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    out = step(*worlds, keys)
+    out = step(*jax.tree.map(lambda x: x[::-1], worlds), keys)
+    chex.assert_shape(out["depth"], (3, 100, 100))
+    chex.assert_shape(out["d_obs"], (3,))
+    chex.assert_shape(out["points"], (3, 128, 3))
+    chex.assert_shape(out["points_mask"], (3, 128))
+    chex.assert_shape(out["laser"], (3, 10))
+    chex.assert_shape(out["rgb"], (3, 100, 100, 3))
+    chex.assert_type([out["depth"], out["d_obs"], out["points"], out["laser"], out["rgb"]], jnp.float32)
+    np.testing.assert_allclose(np.asarray(out["d_obs"]), np.asarray(obstacle_distance(out["depth"], cfg.depth)))
