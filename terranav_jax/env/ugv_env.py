@@ -160,8 +160,7 @@ class UGVEnv:
         if config.sensors is not None:
             from terranav_jax.env import sensors
 
-            cfg = config.sensors
-            self._sense = lambda world, pos, rot, key: sensors.sense(cfg, world.hf, world.obstacles, pos, rot, key)
+            self._sense = sensors.make_sense_fn(config.sensors)
 
     # ------------------------------------------------------------ sizes
     @property

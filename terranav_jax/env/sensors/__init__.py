@@ -49,3 +49,11 @@ __all__ = [
     "world_rays",
     "z_depth",
 ]
+
+
+def make_sense_fn(cfg: SensorConfig):
+    """The env's per-step hook: (world, chassis_pos, chassis_xmat, key) -> `sense` dict."""
+    return lambda world, pos, rot, key: sense(cfg, world.hf, world.obstacles, pos, rot, key)
+
+
+__all__.append("make_sense_fn")
