@@ -5,6 +5,8 @@ Oracle: `terranav_jax.env.sensors.oracle.mujoco_world` builds the native model o
 bodyexclude, wheel geoms moved to geom group 3 and left out by geomgroup).
 """
 
+import functools
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -35,16 +37,30 @@ from terranav_jax.env.sensors import (
 from terranav_jax.env.sensors import oracle
 from terranav_jax.env.sensors import points as PT
 from terranav_jax.env.sensors.shading import SKY
-from terranav_jax.env.sensors.synthetic import RIDE_HEIGHT, euler_to_xmat, random_world
+from terranav_jax.env.sensors.synthetic import RIDE_HEIGHT, euler_to_xmat
+from terranav_jax.env.sensors.synthetic import random_world as _random_world
 from terranav_jax.env.world import BOX, CYLINDER, HIDDEN_Z, HeightField, Obstacles, height_at
 
 KINDS = tuple(int(k) for k in ModelSpec().obstacle_kinds)
 TOL = lambda ref: np.maximum(0.02, 0.01 * ref)  # noqa: E731
 
+# jitted entry points (a config is static): eager dispatch of these graphs is slow
+_static0 = functools.partial(jax.jit, static_argnums=0)
+depth_j = _static0(render_depth)
+rgb_j = _static0(render_rgb)
+points_j = _static0(local_points)
+sense_j = _static0(sense)
+map_points_j = _static0(PT.map_points)
+sor_j = _static0(PT.sor_mask)
+world_j = jax.jit(_random_world, static_argnames="max_tilt_deg")
+
+
+def random_world(key, max_tilt_deg=15.0):  # noqa: F811  (jitted, one compile per tilt)
+    return world_j(key, max_tilt_deg=max_tilt_deg)
+
 
 def _worlds(seeds, tilt):
-    ws = [random_world(jax.random.PRNGKey(s), max_tilt_deg=tilt) for s in seeds]
-    return jax.tree.map(lambda *x: jnp.stack(x), *ws)
+    return jax.vmap(lambda k: world_j(k, max_tilt_deg=tilt))(jnp.stack([jax.random.PRNGKey(s) for s in seeds]))
 
 
 def _at(tree, i):
@@ -197,12 +213,12 @@ def test_depth_band_flat_ground_and_obstacle_distance():
 def test_depth_noise_is_optional():
     hf, obs, pos, R = random_world(jax.random.PRNGKey(3))
     cp, cR = camera_pose(pos, R)
-    clean = render_depth(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR, jax.random.PRNGKey(1))
-    same = render_depth(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR)
+    clean = depth_j(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR, jax.random.PRNGKey(1))
+    same = depth_j(DepthConfig(obstacle_kinds=KINDS), hf, obs, cp, cR)
     np.testing.assert_array_equal(np.asarray(clean), np.asarray(same))  # off by default
     cfg = DepthConfig(obstacle_kinds=KINDS, noise_std=0.02, noise_dropout=0.01)
-    noisy = render_depth(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
-    again = render_depth(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
+    noisy = depth_j(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
+    again = depth_j(cfg, hf, obs, cp, cR, jax.random.PRNGKey(1))
     np.testing.assert_array_equal(np.asarray(noisy), np.asarray(again))
     assert float(jnp.mean(jnp.abs(noisy - clean))) > 1e-3
     assert float(noisy.min()) >= 0 and float(noisy.max()) <= cfg.max_range
@@ -303,14 +319,14 @@ def test_sor_removes_injected_outliers():
     lattice = lattice + rng.normal(0, 0.02, lattice.shape)
     outliers = np.stack([rng.uniform(-2.5, 2.5, 8), rng.uniform(-2.5, 2.5, 8), rng.choice([-1, 1], 8) * rng.uniform(1.0, 3.0, 8)], -1)
     P = jnp.asarray(np.concatenate([lattice, outliers]), jnp.float32)
-    keep = np.asarray(jax.jit(lambda P, v: PT.sor_mask(cfg, P, v))(P, jnp.ones(len(P), bool)))
+    keep = np.asarray(sor_j(cfg, P, jnp.ones(len(P), bool)))
     assert not keep[-8:].any()
     assert keep[:-8].mean() >= 0.95
     # full pipeline: the far injected outliers are gone from P_C
     cfg = PointConfig(n_outliers=16)
     hf, obs, pos, R = random_world(jax.random.PRNGKey(5))
-    Pc, ok = PT.map_points(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
-    keep = np.asarray(PT.sor_mask(cfg, Pc, ok))
+    Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
+    keep = np.asarray(sor_j(cfg, Pc, ok))
     Pc, ok = np.asarray(Pc), np.asarray(ok)
     legit = Pc[:-16][ok[:-16]]
     far = [j for j in range(len(Pc) - 16, len(Pc)) if ok[j] and np.sqrt(((legit - Pc[j]) ** 2).sum(-1)).min() > 0.6]
@@ -324,7 +340,7 @@ def test_points_pits_below_obstacles_above_wheel_plane():
     hf = HeightField(jnp.asarray(z, jnp.float32))
     obs = _one_obstacle(BOX, (1.5, -1.5, 1.5 + 0.4), (0.3, 0.3, 0.6), yaw=0.3)
     pos = jnp.array([0.0, 0.0, 1.5 + RIDE_HEIGHT])
-    pts, mask = local_points(PointConfig(map_noise=0.0, n_outliers=0), hf, obs, pos, jnp.eye(3), jax.random.PRNGKey(0))
+    pts, mask = points_j(PointConfig(map_noise=0.0, n_outliers=0), hf, obs, pos, jnp.eye(3), jax.random.PRNGKey(0))
     P = np.asarray(pts)[np.asarray(mask)]
     near_pit = np.hypot(P[:, 0] - 1.6, P[:, 1] - 1.0) < 0.5
     near_box = (np.abs(P[:, 0] - 1.5) < 0.4) & (np.abs(P[:, 1] + 1.5) < 0.4)
@@ -339,8 +355,8 @@ def test_rgb_image():
     cfg = DepthConfig(obstacle_kinds=KINDS)
     hf, obs, pos, R = random_world(jax.random.PRNGKey(1))
     cp, cR = camera_pose(pos, R)
-    rgb = np.asarray(jax.jit(lambda *a: render_rgb(cfg, *a))(hf, obs, cp, cR))
-    depth = np.asarray(render_depth(cfg, hf, obs, cp, cR))
+    rgb = np.asarray(rgb_j(cfg, hf, obs, cp, cR))
+    depth = np.asarray(depth_j(cfg, hf, obs, cp, cR))
     chex.assert_shape(rgb, (100, 100, 3))
     assert rgb.dtype == np.float32 and rgb.min() >= 0 and rgb.max() <= 1
     sky = depth >= cfg.max_range
@@ -352,12 +368,12 @@ def test_sense_pays_only_for_enabled_modalities():
     hf, obs, pos, R = random_world(jax.random.PRNGKey(2))
     key = jax.random.PRNGKey(0)
     laser_only = SensorConfig.make(("laser",))
-    out = sense(laser_only, hf, obs, pos, R, key)
+    out = sense_j(laser_only, hf, obs, pos, R, key)
     assert set(out) == {"laser"}
     jaxpr = str(jax.make_jaxpr(lambda *a: sense(laser_only, *a))(hf, obs, pos, R, key))
     assert "custom_vmap" not in jaxpr  # neither camera nor point cloud was built
     both = SensorConfig.make(("depth", "points"))
-    assert set(sense(both, hf, obs, pos, R, key)) == {"depth", "d_obs", "points", "points_mask"}
+    assert set(sense_j(both, hf, obs, pos, R, key)) == {"depth", "d_obs", "points", "points_mask"}
     with pytest.raises(ValueError):
         SensorConfig.make(("sonar",))
 

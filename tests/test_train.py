@@ -235,21 +235,29 @@ def test_cli_reports_config_errors_before_compiling(monkeypatch, capsys):
     assert "iterations: 500" in capsys.readouterr().out
 
 
-def test_shipped_configs_validate():
+def test_shipped_pose_config_validates():
+    cfg = load_config(STAGE1, check_sources=False)
+    (st,) = cfg.stages
+    assert (st.scenario, st.reward, st.r_goal, st.modalities, st.batch_size) == ("flat_open", "R1", 500.0, ("pose",), 1024)
+    assert cfg.net_preset == "cpu" and st.load == {} and st.freeze == ()
+
+
+def test_shipped_sensor_configs_validate():
     from terranav_jax.env import sensors
 
-    names = ["curriculum", "stage1_pose", "stage2_image", "stage3_point", "stage4_full", "nonseparated"]
-    for name in names:
-        path = CONFIG_DIR / f"{name}.yaml"
-        cfg = build_config(__import__("yaml").safe_load(path.read_text()))
-        needs_sensors = any(set(s.modalities) - {"pose"} for s in cfg.stages)
-        if needs_sensors and not hasattr(sensors, "SensorConfig"):
-            continue  # the sensors package is not there yet
-        validate(cfg, check_sources=False)
-    cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False) if hasattr(sensors, "SensorConfig") else None
-    if cfg is not None:
-        assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
-        assert cfg.stages[3].freeze == ("pose", "image", "point") and cfg.net_preset == "cpu"
+    if not hasattr(sensors, "make_sense_fn"):
+        pytest.skip("terranav_jax.env.sensors has no make_sense_fn yet: the env cannot sense")
+    for name in ("curriculum", "stage2_image", "stage3_point", "stage4_full", "nonseparated"):
+        load_config(CONFIG_DIR / f"{name}.yaml", check_sources=False)
+    cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False)
+    assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
+    assert [s.scenario for s in cfg.stages] == ["flat_open", "flat_obstacle", "rugged_open", "rugged_obstacle"]
+    assert [s.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
+    assert [s.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
+    assert cfg.stages[3].load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point"}
+    assert [s.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
+    non = load_config(CONFIG_DIR / "nonseparated.yaml", check_sources=False)
+    assert non.stages[0].freeze == () and non.stages[0].load == {} and non.stages[0].scenario == "rugged_obstacle"
 
 
 def test_ctrl_c_requests_a_clean_stop_then_aborts():

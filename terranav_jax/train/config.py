@@ -204,7 +204,15 @@ def build_config(data: dict) -> RunConfig:
         stages.append(_build_stage(merged, f"stages[{i}]"))
     hints = typing.get_type_hints(RunConfig)
     kwargs = {k: _coerce(k, v, hints[k]) for k, v in data.items() if k not in ("stages", "defaults")}
-    return RunConfig(**kwargs, stages=tuple(stages))
+    run = RunConfig(**kwargs, stages=tuple(stages))
+    if run.net_preset not in ("paper", "cpu"):
+        raise ConfigError(f"net_preset: unknown preset {run.net_preset!r}; choose from ['cpu', 'paper']")
+    for i, st in enumerate(run.stages):
+        if not set(st.modalities) <= set(TRAIN_MODALITIES):
+            raise ConfigError(f"stages[{i}]({st.name}).modalities: must be among {list(TRAIN_MODALITIES)}, "
+                              f"got {list(st.modalities)}")
+    stages = tuple(dataclasses.replace(st, sensors=resolve_sensors(run, st)) for st in run.stages)
+    return dataclasses.replace(run, stages=stages)
 
 
 def to_dict(cfg: RunConfig) -> dict:
@@ -353,19 +361,67 @@ def net_config(cfg: RunConfig, stage: StageConfig):
         raise ConfigError(f"net / stages.{stage.name}.net: {e}") from None
 
 
+SENSOR_OF = {"image": "depth", "point": "points"}  # training modality -> sensor modality
+
+
+def resolve_sensors(cfg: RunConfig, stage: StageConfig) -> dict:
+    """The stage's `sensors` with the network's sizes filled in (unless set explicitly):
+    {'preset': net_preset, 'depth': {'height', 'width'} = net image_size, 'points':
+    {'n_points'} = net num_points}. The resolved config then describes the env on its own."""
+    sensed = [SENSOR_OF[m] for m in stage.modalities if m in SENSOR_OF]
+    if not sensed:
+        return dict(stage.sensors)
+    net_cfg = net_config(cfg, stage)
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in stage.sensors.items()}
+    out.setdefault("preset", cfg.net_preset)
+    if "depth" in sensed:
+        d = out.setdefault("depth", {})
+        if isinstance(d, dict):
+            d.setdefault("height", int(net_cfg.image_size[0]))
+            d.setdefault("width", int(net_cfg.image_size[1]))
+    if "points" in sensed:
+        p = out.setdefault("points", {})
+        if isinstance(p, dict):
+            p.setdefault("n_points", int(net_cfg.num_points))
+    return out
+
+
 def sensor_config(modalities: tuple[str, ...], overrides: dict):
-    """The env's sensor config for the sensed modalities ('image' -> depth, 'point' -> points)."""
+    """The env's SensorConfig for the sensed modalities ('image' -> depth camera, 'point' ->
+    local point cloud). `overrides` is the stage's resolved `sensors` mapping: 'preset'
+    (cpu / paper sensor defaults) and per-sensor field values ({'depth': {...}, 'points': {...}})."""
     try:
         from terranav_jax.env import sensors
     except ImportError as e:  # pragma: no cover - depends on the sensors work
         raise ConfigError(f"modalities {list(modalities)} need terranav_jax.env.sensors: {e}") from None
     cls = getattr(sensors, "SensorConfig", None)
-    if cls is None:  # pragma: no cover
-        raise ConfigError(f"modalities {list(modalities)}: terranav_jax.env.sensors has no SensorConfig yet")
+    if cls is None or not hasattr(sensors, "make_sense_fn"):  # pragma: no cover
+        raise ConfigError(f"modalities {list(modalities)}: terranav_jax.env.sensors has no "
+                          f"SensorConfig / make_sense_fn yet (the env cannot sense)")
+    wanted = tuple(SENSOR_OF[m] for m in modalities)
+    overrides = dict(overrides or {})
+    preset = overrides.pop("preset", "cpu")
     try:
-        return cls(modalities=tuple(modalities), **overrides)
+        cfg = cls.make(modalities=wanted, preset=preset)
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"sensors: {e}") from None
+        raise ConfigError(f"sensors.preset: {e}") from None
+    for name, over in overrides.items():
+        if name not in SENSOR_OF.values():
+            raise ConfigError(f"sensors.{name}: unknown key (known: preset, {', '.join(sorted(SENSOR_OF.values()))})")
+        if not isinstance(over, dict):
+            raise ConfigError(f"sensors.{name}: expected a mapping of {name} settings, got {over!r}")
+        sub = getattr(cfg, name)
+        if sub is None:
+            raise ConfigError(f"sensors.{name}: this stage does not use that sensor (modalities {list(modalities)})")
+        fields = {f.name for f in dataclasses.fields(sub)}
+        for k in over:
+            if k not in fields:
+                raise _unknown(f"sensors.{name}.{k}", k, fields)
+        try:
+            cfg = dataclasses.replace(cfg, **{name: dataclasses.replace(sub, **over)})
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"sensors.{name}: {e}") from None
+    return cfg
 
 
 def stage_dir_has_checkpoint(path: Path) -> bool:

@@ -71,7 +71,8 @@ def epsilon(stage: StageConfig, env_steps):
 
 
 def stage_env_config(stage: StageConfig) -> EnvConfig:
-    """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need."""
+    """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
+    (sized by the stage's resolved `sensors`, i.e. for its network; see config.resolve_sensors)."""
     reward = RewardConfig(terms=REWARD_PRESETS[stage.reward], r_goal=stage.r_goal)
     sensed = tuple(m for m in stage.modalities if m != "pose")
     sensors = None
