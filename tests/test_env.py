@@ -194,3 +194,26 @@ def test_blowup_in_one_env_does_not_leak_into_others(rugged_env):
     assert bool(out.metrics["blowup"][1]) and not bool(out.metrics["blowup"][jnp.array([0, 2, 3])].any())
     assert bool(jnp.all(jnp.isfinite(out.data.qpos))) and bool(jnp.all(jnp.isfinite(out.reward)))
     assert int(out.info["step"][1]) == 0  # reset
+
+
+def test_write_world_yaws_and_resizes_boxes_for_mj_ray():
+    """A long box yawed 90 degrees: mj_ray must see it rotated and at its full new length."""
+    from terranav_jax.env.model import ModelSpec, load_model, write_world
+    from terranav_jax.env.world import HeightField, Obstacles
+
+    spec = ModelSpec()
+    m = load_model(spec)
+    k = spec.n_obstacles
+    pos = np.zeros((k, 3))
+    pos[:, 2] = -50.0
+    size, yaw, active = np.full((k, 3), 0.3), np.zeros(k), np.zeros(k, bool)
+    i = spec.n_cylinders  # first box slot
+    pos[i], size[i], yaw[i], active[i] = (3.0, 0.0, 1.5), (2.0, 0.1, 0.5), np.pi / 2, True
+    write_world(m, HeightField(z=np.ones((spec.nrow, spec.ncol), np.float32)),
+                Obstacles(pos=pos, size=size, yaw=yaw, kind=spec.obstacle_kinds, active=active))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    geomid = np.zeros(1, np.int32)
+    # Rotated, the box is 0.2 m thick along x and 4 m long along y: a ray at y = 1.5 hits x = 2.9.
+    dist = mujoco.mj_ray(m, d, np.array([0.0, 1.5, 1.5]), np.array([1.0, 0.0, 0.0]), None, 1, -1, geomid)
+    assert dist == pytest.approx(2.9, abs=1e-6)

@@ -128,5 +128,10 @@ def write_world(model: mujoco.MjModel, hf: HeightField, obstacles: Obstacles | N
         else:
             model.geom_size[gid] = size[i]
             model.geom_quat[gid] = (np.cos(yaw[i] / 2), 0.0, 0.0, np.sin(yaw[i] / 2))
-        # Keep the bounding radius right so that mj_ray and collision culling see the solid.
-        model.geom_rbound[gid] = float(np.linalg.norm(model.geom_size[gid][:3]) + size[i].max())
+        # The compiler marked these geoms as sharing their body's frame, which would make
+        # MuJoCo ignore the yaw written above: clear that. Keep the bounding radius and the
+        # local AABB (mj_ray culls with it) right for the new size.
+        model.geom_sameframe[gid] = 0
+        half = size[i] if model.geom_type[gid] != mujoco.mjtGeom.mjGEOM_CYLINDER else (size[i, 0], size[i, 0], size[i, 2])
+        model.geom_aabb[gid] = (0.0, 0.0, 0.0, *half)
+        model.geom_rbound[gid] = float(np.linalg.norm(half))
