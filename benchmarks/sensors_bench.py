@@ -25,7 +25,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from terranav_jax.env.model import ModelSpec  # noqa: E402
@@ -142,16 +141,26 @@ def main(argv=None):
 
     # ---------------------------------------------------------------- the env
     if args.env:
-        from terranav_jax.benchmark import make_bench_env, time_mjx
+        from terranav_jax.benchmark import make_bench_env
+        from terranav_jax.env.vec import VecEnv
 
-        print("\n## env steps/s (VecEnv.step), physics only vs physics + depth + points\n")
-        print("| mode | preset | env steps/s | x physics only |")
+        cases, fns = {}, {}
+        for mode, preset in (("physics", "cpu"), ("depth", "cpu"), ("full", "cpu"), ("full", "paper")):
+            env = make_bench_env(mode, preset=preset)
+            venv = VecEnv(env, n)
+            state = jax.jit(venv.reset)(jax.random.PRNGKey(0))
+            acts = jax.random.randint(jax.random.PRNGKey(1), (n,), 0, env.num_actions)
+            name = f"{mode} ({preset})" if mode != "physics" else "physics only"
+            cases[name] = (state, acts)
+            # the whole next state is returned, so no observation is dead code
+            fns[name] = (lambda venv, name: (lambda c: venv.step(*c[name])))(venv, name)
+        res3 = compare(fns, (cases,), args.reps)
+        base = res3["physics only"]
+        print("\n## env steps/s (VecEnv.step, auto-reset), physics only vs physics + sensing\n")
+        print("| mode | env steps/s (wall) | ms / step (CPU) | throughput x physics only (wall / CPU) |")
         print("|---|---|---|---|")
-        base = None
-        for mode, preset in (("physics", "cpu"), ("full", "cpu"), ("full", "paper")):
-            r = time_mjx(make_bench_env(mode, preset=preset), n, steps=10)
-            base = base or r["env_steps_per_s"]
-            print(f"| {mode} | {preset if mode != 'physics' else '-'} | {r['env_steps_per_s']:.0f} | {r['env_steps_per_s'] / base:.2f} |")
+        for k, r in res3.items():
+            print(f"| {k} | {n / r['wall_s']:.0f} | {r['cpu_s'] * 1e3:.0f} | {base['wall_s'] / r['wall_s']:.2f} / {base['cpu_s'] / r['cpu_s']:.2f} |")
 
 
 if __name__ == "__main__":

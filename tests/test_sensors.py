@@ -331,6 +331,10 @@ def test_sor_removes_injected_outliers():
     legit = Pc[:-16][ok[:-16]]
     far = [j for j in range(len(Pc) - 16, len(Pc)) if ok[j] and np.sqrt(((legit - Pc[j]) ** 2).sum(-1)).min() > 0.6]
     assert len(far) >= 3 and not keep[far].any()
+    # the lattice neighbour search of the pipeline gives the brute-force verdict
+    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+    Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
+    assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
 
 
 def test_points_pits_below_obstacles_above_wheel_plane():

@@ -1,9 +1,9 @@
 """Chunked batching for the heavy per-env sensor functions.
 
-`chunked_vmap(fn, chunk)` returns fn with a custom `jax.vmap` rule: a batch of N envs is
-walked in chunks of ``chunk`` envs with `lax.map` (each chunk vmapped), so a chunk's working
-set stays in cache and memory stays bounded (point-cloud SOR holds a C x C distance matrix
-per env). Unbatched calls run fn directly. Every output is batched.
+`map_in_chunks(fn, args, chunk)` runs fn over a batch of N envs in chunks of ``chunk`` envs
+with `lax.map` (each chunk vmapped), so a chunk's working set stays in cache and memory stays
+bounded; `staged_vmap` gives a per-env function a custom `jax.vmap` rule that does this, stage
+by stage. On these CPUs a chunk of ~16 envs is ~1.5-2x faster than one wide vmap.
 """
 
 from __future__ import annotations
@@ -33,20 +33,6 @@ def map_in_chunks(fn, args, chunk: int):
 
 def broadcast_unbatched(args, in_batched, axis_size):
     return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), args, in_batched)
-
-
-def chunked_vmap(fn, chunk: int):
-    @custom_vmap
-    def f(*args):
-        return fn(*args)
-
-    @f.def_vmap
-    def _rule(axis_size, in_batched, *args):
-        args = broadcast_unbatched(list(args), in_batched, axis_size)
-        out = map_in_chunks(fn, tuple(args), chunk)
-        return out, jax.tree.map(lambda _: True, out)
-
-    return f
 
 
 def staged_vmap(stages):

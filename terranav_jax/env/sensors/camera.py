@@ -68,11 +68,11 @@ class DepthConfig:
       * ``"columns"`` (default, fast): exact surface profiles on ``n_columns`` vertical
         azimuth planes through the camera, a per-pixel binary search on their running maximum of
         elevation, then ``newton_steps`` exact triangle-plane corrections on the pixel's own ray
-        (see `depth.py`). The trade-off: more columns / Newton steps are more accurate under
-        roll and pitch and slower (measured at 20 deg tilt, 8 worlds, share of pixels within
-        max(2 cm, 1%) of mj_ray: width columns + 1 step 99.93%, 2 x width + 1 step 99.97%,
-        width + 0 steps ~99.9%; the reference march 99.87%). A level camera with
-        ``n_columns == width`` is exact.
+        (see `depth.py`). The trade-off (share of pixels within max(2 cm, 1%) of mj_ray,
+        6 random worlds, roll/pitch <= 20 deg; images/s at N = 256 on this 2-core machine,
+        same run): width planes + 1 Newton step (default) 99.81%, ~1200/s; 2 x width planes
+        99.90%, ~1100/s; 0 Newton steps 99.39%, ~1650/s; the reference march 99.75%,
+        ~210/s. A level camera with ``n_columns == width`` is exact.
       * ``"reference"``: the per-pixel march (64 uniform steps, 5 bisections).
       * ``"exact"``: the per-pixel breakpoint walk (exact, slow; a test oracle).
     """
@@ -85,7 +85,7 @@ class DepthConfig:
     method: str = "columns"
     n_columns: int = 0  # 0: width (exact image columns for a level camera)
     newton_steps: int = 1
-    env_chunk: int = 16  # envs per chunk when batched (cache-sized working set)
+    env_chunk: int = 16  # envs per lax.map chunk under vmap (cache-sized working set)
     obstacle_kinds: tuple[int, ...] | None = None  # static slot kinds, e.g. ModelSpec().obstacle_kinds
     ref_steps: int = 64
     ref_bisections: int = 5

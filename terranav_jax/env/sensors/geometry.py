@@ -13,7 +13,6 @@ height-field prism ends at its border): `terrain_height` returns `NO_TERRAIN` th
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from terranav_jax.env.world import BOX, HeightField, Obstacles
@@ -320,6 +319,8 @@ def obstacle_hit_prepared(P, dx, dy, dz, kinds=None):
     lets each slot compute only its own solid; None computes both and selects by P's kind.
     """
     k_slots = P.shape[0]
+    if kinds is not None and len(kinds) != k_slots:
+        raise ValueError(f"obstacle_kinds has {len(kinds)} entries but the world has {k_slots} obstacle slots")
     inv_dz = 1.0 / jnp.where(jnp.abs(dz) < 1e-9, 1e-9, dz)
     qa = dx * dx + dy * dy
     inv_qa = 1.0 / jnp.maximum(qa, 1e-12)

@@ -11,7 +11,6 @@ Terrain hits are exact (`geometry.exact_terrain_ray`); the scan is a few thousan
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax.numpy as jnp
 import numpy as np

@@ -19,7 +19,9 @@ Pipeline for one env (all shapes static; validity masks instead of dynamic sizes
    |z| <= box[2] (the paper's 5 m x 5 m x 6 m CropBox centred on the vehicle).
 4. *Statistical outlier removal* (PCL's StatisticalOutlierRemoval): for each valid point the
    mean distance to its ``sor_k`` nearest valid neighbours; a point is dropped when that exceeds
-   mean + ``sor_alpha`` * std over the valid points. Exact brute force (C x C distances).
+   mean + ``sor_alpha`` * std over the valid points. The neighbour search uses the lattice
+   (`sor_mask_lattice`: +-2 lattice cells plus every non-lattice point), which gives the
+   brute-force answer (`sor_mask`) at a fraction of the C x C cost.
 5. *Farthest-point sampling* to ``n_points``: start at the kept point nearest the vehicle
    origin, then repeatedly take the kept point farthest from those taken (`lax.fori_loop`).
    If fewer than n_points survive, the tail repeats already-taken points and ``mask`` is False
@@ -61,7 +63,8 @@ class PointConfig:
     n_outliers: int = 8
     sor_k: int = 4
     sor_alpha: float = 1.0
-    env_chunk: int = 16
+    env_chunk: int = 16  # envs per chunk of the map + SOR stage under vmap
+    fps_chunk: int = 16  # envs per chunk of the FPS loop under vmap
 
     @staticmethod
     def paper() -> "PointConfig":
@@ -188,33 +191,86 @@ def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
 
 
 # ----------------------------------------------------------------------------- SOR / FPS
-def sor_mask(cfg: PointConfig, P, valid):
-    """Statistical outlier removal: the valid points that survive (C,) bool.
-
-    Exact k nearest neighbours by brute force: squared distances from one (C, 3) x (3, C)
-    matmul, then ``sor_k`` passes of a row-wise min above the previous pass's value (a
-    fori_loop of "row min, then mask it out"; ~4x cheaper than lax.top_k on XLA:CPU). Exactly
-    tied distances are removed together (they count once).
-    """
-    C = P.shape[0]
-    r2 = jnp.sum(P * P, -1)
-    d2 = jnp.maximum(r2[:, None] + r2[None, :] - 2.0 * (P @ P.T), 0.0)
-    bad = ~(valid[:, None] & valid[None, :]) | jnp.eye(C, dtype=bool)
-    d2 = jnp.where(bad, jnp.inf, d2)
-    k = min(cfg.sor_k, C - 1)
+def _sor_threshold(cfg: PointConfig, d2, valid):
+    """Mean distance to the ``sor_k`` nearest (rows of candidate squared distances d2, +inf for
+    non-candidates) and the SOR verdict. ``sor_k`` passes of "row min, then mask it out" (a
+    fori_loop; ~4x cheaper than lax.top_k on XLA:CPU); exactly tied distances count once."""
+    k = min(cfg.sor_k, d2.shape[1])
 
     def body(_, c):
         d2, acc = c
         m = jnp.min(d2, -1)
         return jnp.where(d2 <= m[:, None], jnp.inf, d2), acc + jnp.sqrt(m)
 
-    _, acc = jax.lax.fori_loop(0, k, body, (d2, jnp.zeros((C,), jnp.float32)))
+    _, acc = jax.lax.fori_loop(0, k, body, (d2, jnp.zeros((d2.shape[0],), jnp.float32)))
     md = acc / k
     fin = valid & jnp.isfinite(md)
     n = jnp.maximum(jnp.sum(fin), 1)
     mu = jnp.sum(jnp.where(fin, md, 0.0)) / n
     var = jnp.sum(jnp.where(fin, (md - mu) ** 2, 0.0)) / n
     return fin & (md <= mu + cfg.sor_alpha * jnp.sqrt(var))
+
+
+def sor_mask(cfg: PointConfig, P, valid):
+    """Statistical outlier removal of any point set: the valid points that survive (C,) bool.
+
+    Exact k nearest neighbours by brute force (squared distances from one matmul)."""
+    C = P.shape[0]
+    r2 = jnp.sum(P * P, -1)
+    d2 = jnp.maximum(r2[:, None] + r2[None, :] - 2.0 * (P @ P.T), 0.0)
+    bad = ~(valid[:, None] & valid[None, :]) | jnp.eye(C, dtype=bool)
+    return _sor_threshold(cfg, jnp.where(bad, jnp.inf, d2), valid)
+
+
+STENCIL = 2  # lattice neighbours within +-2 cells are candidates
+
+
+def sor_mask_lattice(cfg: PointConfig, P, valid, lat_i, lat_j):
+    """`sor_mask` for the map's candidate layout, without the C x C matrix.
+
+    Rows 0..grid^2-1 of P are the terrain lattice (row-major, j along v, i along u), the rest
+    (obstacle surface points, outliers) are few. A point's candidate neighbours are the lattice
+    points within +-STENCIL cells of its own lattice cell (lat_i, lat_j: rounded heading-frame
+    lattice coordinates of every point) plus ALL non-lattice points. That holds every true
+    nearest neighbour unless the terrain is steeper than ~60 deg over two cells, so the verdict
+    equals brute force; the cost is C x (25 + non-lattice count) instead of C x C.
+    """
+    G = cfg.grid
+    n_lat = G * G
+    C = P.shape[0]
+    own = jnp.arange(C, dtype=jnp.int32)
+    offs = np.array([(di, dj) for dj in range(-STENCIL, STENCIL + 1) for di in range(-STENCIL, STENCIL + 1)], np.int32)
+    ci = lat_i[:, None] + offs[None, :, 0]
+    cj = lat_j[:, None] + offs[None, :, 1]
+    inside = (ci >= 0) & (ci < G) & (cj >= 0) & (cj < G)
+    cand = jnp.clip(cj, 0, G - 1) * G + jnp.clip(ci, 0, G - 1)
+    ok = inside & (cand != own[:, None]) & valid[cand] & valid[:, None]
+    dx = P[cand, 0] - P[:, None, 0]
+    dy = P[cand, 1] - P[:, None, 1]
+    dz = P[cand, 2] - P[:, None, 2]
+    d2_s = jnp.where(ok, dx * dx + dy * dy + dz * dz, jnp.inf)
+    Q = P[n_lat:]
+    r2 = jnp.sum(P * P, -1)
+    d2_q = jnp.maximum(r2[:, None] + r2[None, n_lat:] - 2.0 * (P @ Q.T), 0.0)
+    bad = ~(valid[:, None] & valid[None, n_lat:]) | (own[:, None] == (n_lat + own[None, : C - n_lat]))
+    d2 = jnp.concatenate([d2_s, jnp.where(bad, jnp.inf, d2_q)], 1)
+    return _sor_threshold(cfg, d2, valid)
+
+
+def lattice_coords(cfg: PointConfig, P, chassis_xmat):
+    """Rounded heading-frame lattice coordinates (i along u, j along v) of vehicle-frame points."""
+    R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+    hx, hy = R[0, 0], R[1, 0]
+    inv = jax.lax.rsqrt(jnp.maximum(hx * hx + hy * hy, 1e-12))
+    hx, hy = hx * inv, hy * inv
+    wx = R[0, 0] * P[:, 0] + R[0, 1] * P[:, 1] + R[0, 2] * P[:, 2]
+    wy = R[1, 0] * P[:, 0] + R[1, 1] * P[:, 1] + R[1, 2] * P[:, 2]
+    u = hx * wx + hy * wy
+    v = -hy * wx + hx * wy
+    G = cfg.grid
+    i = jnp.round((u / cfg.box[0] + 1.0) * 0.5 * G - 0.5).astype(jnp.int32)
+    j = jnp.round((v / cfg.box[1] + 1.0) * 0.5 * G - 0.5).astype(jnp.int32)
+    return i, j
 
 
 def farthest_point_sampling(P, valid, n: int):
@@ -243,7 +299,7 @@ def farthest_point_sampling(P, valid, n: int):
 
 def _stage_sor(cfg, hf, obstacles, chassis_pos, chassis_xmat, key):
     P, ok = map_points(cfg, hf, obstacles, chassis_pos, chassis_xmat, key)
-    return P, sor_mask(cfg, P, ok)
+    return P, sor_mask_lattice(cfg, P, ok, *lattice_coords(cfg, P, chassis_xmat))
 
 
 def _stage_fps(cfg, P, keep):
@@ -258,12 +314,11 @@ def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key
     """P_C of one env: (points (n_points, 3) float32 in the vehicle frame, mask (n_points,) bool).
 
     Jittable; under `jax.vmap` the map + SOR stage walks the batch in chunks of
-    ``cfg.env_chunk`` envs (its distance matrix is C x C per env) and FPS runs over the whole
-    batch at once (its loop carries only (C,) per env).
+    ``cfg.env_chunk`` envs and the FPS loop in chunks of ``cfg.fps_chunk`` (cache-sized).
     """
     fn = _FNS.get(cfg)
     if fn is None:
         fn = _FNS[cfg] = staged_vmap(
-            [(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk), (lambda *a: _stage_fps(cfg, *a), None)]
+            [(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk), (lambda *a: _stage_fps(cfg, *a), cfg.fps_chunk)]
         )
     return fn(hf, obstacles, jnp.asarray(chassis_pos, jnp.float32), jnp.asarray(chassis_xmat, jnp.float32), key)
