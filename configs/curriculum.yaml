@@ -29,10 +29,10 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose}
     freeze: [pose]
-    iterations: 3000
-    batch_size: 32
-    updates_per_iteration: 2
-    buffer_size: 50000
+    iterations: 4000            # 128k env steps
+    batch_size: 32              # Table III
+    updates_per_iteration: 2    # replay ratio 2 x 32 / 32 = 2
+    buffer_size: 50000          # ~5 kB per transition (50 x 50 float16 depth): 0.25 GB
     success_bar: 0.90
   - name: stage3_point          # Pose + Point, rugged_open, R3; pose loaded and frozen
     scenario: rugged_open
@@ -41,10 +41,10 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose}
     freeze: [pose]
-    iterations: 3000
+    iterations: 4000
     batch_size: 32
     updates_per_iteration: 2
-    buffer_size: 100000
+    buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
     success_bar: 0.85
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
     scenario: rugged_obstacle
@@ -56,5 +56,5 @@ stages:
     iterations: 3000
     batch_size: 32
     updates_per_iteration: 2
-    buffer_size: 50000
+    buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
     success_bar: 0.90

@@ -256,6 +256,15 @@ def test_shipped_sensor_configs_validate():
     assert [s.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
     assert cfg.stages[3].load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point"}
     assert [s.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
+    # the sensors are sized for the network (cpu preset: 50 x 50 depth, 64 points)
+    from terranav_jax.train.dqn import stage_env_config
+
+    sens = stage_env_config(cfg.stages[3]).sensors
+    net = net_config(cfg, cfg.stages[3])
+    assert (sens.depth.height, sens.depth.width) == tuple(net.image_size) and sens.points.n_points == net.num_points
+    assert stage_env_config(cfg.stages[1]).sensors.points is None  # stage 2 computes no point cloud
+    with pytest.raises(ConfigError, match=r"sensors\.depth\.hieght"):
+        load_config(CONFIG_DIR / "stage2_image.yaml", ["sensors.depth.hieght=10"], check_sources=False)
     non = load_config(CONFIG_DIR / "nonseparated.yaml", check_sources=False)
     assert non.stages[0].freeze == () and non.stages[0].load == {} and non.stages[0].scenario == "rugged_obstacle"
 

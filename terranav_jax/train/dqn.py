@@ -220,16 +220,20 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         buffer = replay.add(state.buffer, obs, state.env.info["step"], action,
                             env_state.reward * stage.reward_scale, env_state.done, m["valid"])
 
-        # learn: updates_per_iteration gradient steps once enough rows are stored
+        # learn: updates_per_iteration gradient steps once enough rows are stored. The
+        # batches are drawn here, outside the cond and the scan: passing the (large) buffer
+        # into their bodies makes XLA copy it every iteration.
+        keys = jax.random.split(k_learn, stage.updates_per_iteration)
+        batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.batch_size, lags))(keys)
+
         def learn(carry):
-            def one(carry, k):
+            def one(carry, batch):
                 params, target, opt_state, grad_steps = carry
-                batch = replay.sample(buffer, k, stage.batch_size, lags)
                 params, target, opt_state, grad_steps, loss, aux = update(
                     params, target, opt_state, state.trainable, grad_steps, batch)
                 return (params, target, opt_state, grad_steps), (loss, aux["q_mean"])
 
-            carry, (loss, q_mean) = jax.lax.scan(one, carry, jax.random.split(k_learn, stage.updates_per_iteration))
+            carry, (loss, q_mean) = jax.lax.scan(one, carry, batches)
             return carry, jnp.mean(loss), jnp.mean(q_mean)
 
         def skip(carry):
