@@ -1,6 +1,13 @@
 # The default CPU curriculum (Table II): four stages in order, each loading the modules it
 # needs from the stages before it, in the same run directory. `python -m terranav_jax.train`
 # with no arguments runs this file. Each stage also runs alone: configs/stage{1..4}_*.yaml.
+#
+# Warm start (our choice; Table II only loads encoders): each later stage also loads the
+# `policy` module (LSTM + dueling heads) of the stage before it. The new modality's rows of
+# the policy's input kernels start at zero (nets.load_modules), so a stage starts as the
+# policy it builds on (drive to the goal; stage 4: drive + avoid obstacles) and learns to
+# use the new features, instead of relearning goal seeking at batch 32. The policy is not
+# frozen: it trains in every stage. Drop `policy:` from `load` to train it from scratch.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -27,7 +34,7 @@ stages:
     modalities: [pose, image]
     reward: R2
     r_goal: 1000
-    load: {pose: stage1_pose}
+    load: {pose: stage1_pose, policy: stage1_pose}   # policy: warm start (see the header)
     freeze: [pose]
     iterations: 4000            # 128k env steps
     batch_size: 32              # Table III
@@ -39,7 +46,7 @@ stages:
     modalities: [pose, point]
     reward: R3
     r_goal: 1000
-    load: {pose: stage1_pose}
+    load: {pose: stage1_pose, policy: stage1_pose}
     freeze: [pose]
     iterations: 4000
     batch_size: 32
@@ -51,7 +58,7 @@ stages:
     modalities: [pose, image, point]
     reward: R
     r_goal: 1000
-    load: {pose: stage1_pose, image: stage2_image, point: stage3_point}
+    load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
     freeze: [pose, image, point]
     iterations: 3000
     batch_size: 32

@@ -1,13 +1,30 @@
-"""Throughput benchmark: MJX env steps/s per batch size and sensing mode, against native MuJoCo.
+"""Throughput benchmark: MJX env steps/s per batch size and sensing mode, against native MuJoCo,
+and the training loop's own throughput.
 
-    python -m terranav_jax.benchmark [--json out.json] [--sizes 1,16,64,256,1024]
-        [--modes physics,depth,points,full] [--steps 20] [--plot bench.png] [--train]
+    python -m terranav_jax.benchmark [--json out.json] [--markdown out.md] [--plot bench.png]
+        [--sizes 1,16,64,256,1024] [--modes physics,depth,points,full] [--steps 20]
+        [--devices auto] [--train] [--train-stages pose,full] [--train-envs 32]
+        [--train-iterations 20] [--train-chunks 2]
 
-For every (N, mode) it reports compile time, env-steps/s (VecEnv.step with auto-reset, the
-path training uses) and peak host memory. The reference is the same vehicle on the same
-terrains stepped by native MuJoCo C through `mujoco.rollout` with one thread per core, fed
-from `env.to_mujoco`, with the wheel targets held constant (open loop: rollout has no
-controller callback). Output: a markdown table on stdout, optional JSON and a plot.
+Env stepping: for every (N, mode) it reports compile time, env-steps/s (VecEnv.step with
+auto-reset, the path training uses), the peak host memory of that row (the kernel's RSS
+high-water mark is reset before each row) and, where the backend reports it, the device's
+peak bytes in use. The reference is the same vehicle on the same terrains stepped by native
+MuJoCo C through `mujoco.rollout` with one thread per core, fed from `env.to_mujoco`, with
+the wheel targets held constant (open loop: rollout has no controller callback).
+
+Training (`--train`): the jitted `chunk` of `make_train` for the shipped pose stage
+(configs/stage1_pose.yaml) and the full pose + image + point stage (configs/stage4_full.yaml,
+cpu preset), with N envs and a chunk of `--train-iterations` iterations: compile time
+(ahead of time, `lower().compile()`), iterations/s and env-steps/s over `--train-chunks`
+timed chunks after a warm-up chunk; updates run in every timed chunk (learning_starts is
+set to 2 iterations).
+
+Devices: by default (`--devices auto`) every row uses every device (`jax.devices()`) when
+N divides evenly over them, sharding the env batch over a 'data' mesh
+(terranav_jax.train.sharding); other rows run on one device. `--devices 1` forces one.
+The `devices` column says what each row used. Output: a markdown table on stdout (and
+`--markdown`), optional JSON and a plot.
 """
 
 from __future__ import annotations
@@ -18,6 +35,7 @@ import os
 import platform
 import resource
 import time
+import warnings
 from pathlib import Path
 
 import jax
@@ -25,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 MODES = ("physics", "depth", "points", "full")
+TRAIN_STAGES = {"pose": "stage1_pose.yaml", "full": "stage4_full.yaml"}
 
 
 def _enable_cache():
@@ -49,28 +68,84 @@ def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "
     return make_env(scenario, config=EnvConfig(sensors=sensor_config(mode, preset), auto_reset=False))
 
 
+def reset_peak_rss() -> bool:
+    """Resets the kernel's RSS high-water mark (Linux /proc/self/clear_refs), so the next
+    `peak_rss_mib` is the peak since now. False where that is not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def peak_rss_mib() -> float:
+    """Peak resident host memory (MiB): since the last `reset_peak_rss`, else since start."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def time_mjx(env, n: int, steps: int, seed: int = 0) -> dict:
+def device_peak_mib() -> float | None:
+    """Largest `peak_bytes_in_use` over the local devices (MiB, since the process started;
+    the backends offer no reset), or None where the backend keeps no such statistic (CPU)."""
+    peaks = []
+    for d in jax.local_devices():
+        try:
+            stats = d.memory_stats() or {}
+        except Exception:  # noqa: BLE001 - backends without memory statistics
+            stats = {}
+        if "peak_bytes_in_use" in stats:
+            peaks.append(stats["peak_bytes_in_use"] / 2**20)
+    return max(peaks) if peaks else None
+
+
+def _devices_for(n: int, devices="auto"):
+    """The devices an N-env row shards over (None: one device). "auto" quietly falls back to
+    one device when N does not divide over them; an explicit count must divide N."""
+    from terranav_jax.train import sharding
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return sharding.resolve_devices(n, devices)
+
+
+def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
     from terranav_jax.env.vec import VecEnv
+    from terranav_jax.train import sharding
 
     venv = VecEnv(env, n)
-    reset = jax.jit(venv.reset)
-    step = jax.jit(venv.step)
-    state = reset(jax.random.PRNGKey(seed))
-    actions = jax.random.randint(jax.random.PRNGKey(seed + 1), (steps, n), 0, env.num_actions)
+    devs = _devices_for(n, devices)
+    reset_peak_rss()
+    if devs:
+        mesh = sharding.make_mesh(devs)
+        env_sh = sharding.env_sharding(mesh)
+        reset = jax.jit(venv.reset, out_shardings=env_sh)
+        step = jax.jit(venv.step, in_shardings=(env_sh, env_sh), out_shardings=env_sh)
+        put = lambda a: sharding.put(a, env_sh)  # noqa: E731
+    else:
+        reset, step, put = jax.jit(venv.reset), jax.jit(venv.step), jnp.asarray
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(reset(jax.random.PRNGKey(seed)))
+    reset_s = time.perf_counter() - t0  # compile + one reset
+    actions = np.asarray(jax.random.randint(jax.random.PRNGKey(seed + 1), (steps, n), 0, env.num_actions))
+    actions = [put(a) for a in actions]
     t0 = time.perf_counter()
     state = jax.block_until_ready(step(state, actions[0]))
-    compile_s = time.perf_counter() - t0
+    compile_s = time.perf_counter() - t0  # compile + one step
     t0 = time.perf_counter()
     for i in range(steps):
         state = step(state, actions[i])
     jax.block_until_ready(state)
     wall = time.perf_counter() - t0
-    return {"compile_s": compile_s, "env_steps_per_s": n * steps / wall, "wall_s": wall,
-            "peak_rss_mib": peak_rss_mib(), "state": state}
+    return {"devices": len(devs) if devs else 1, "compile_s": compile_s, "reset_compile_s": reset_s,
+            "env_steps_per_s": n * steps / wall, "wall_s": wall,
+            "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
 
 def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None) -> dict:
@@ -103,13 +178,92 @@ def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = No
             "threads": threads, "wall_s": wall}
 
 
-def time_training(iterations: int = 3) -> dict | None:
-    """Training iterations/s and env-steps/s inside the jitted loop (tiny pose stage)."""
-    try:
-        from terranav_jax.train.run import benchmark_training
-    except ImportError:
-        return None
-    return benchmark_training(iterations)
+def train_stage_config(kind: str, num_envs: int, iterations: int, chunks: int = 2, buffer_size: int | None = None):
+    """(RunConfig, StageConfig) of a shipped stage resized for timing: N envs, chunks of
+    `iterations` (a warm-up one plus `chunks`), learning from the second iteration (the
+    trainer needs 2 rows), and (optionally) a smaller buffer."""
+    from terranav_jax.train.config import CONFIG_DIR, load_config
+
+    if kind not in TRAIN_STAGES:
+        raise ValueError(f"training stage {kind!r}: choose from {sorted(TRAIN_STAGES)}")
+    over = [f"stages.0.num_envs={num_envs}", f"stages.0.chunk_iterations={iterations}",
+            f"stages.0.iterations={iterations * (chunks + 1)}", f"stages.0.learning_starts={num_envs}",
+            "stages.0.eval_episodes=0"]
+    if buffer_size is not None:
+        over.append(f"stages.0.buffer_size={buffer_size}")
+    cfg = load_config(CONFIG_DIR / TRAIN_STAGES[kind], over, check_sources=False)
+    return cfg, cfg.stages[0]
+
+
+def time_training(kind: str = "pose", num_envs: int = 32, iterations: int = 20, chunks: int = 2,
+                  devices="auto", buffer_size: int | None = None, seed: int = 0) -> dict:
+    """Iterations/s and env-steps/s of the jitted training chunk (env step + replay + updates)."""
+    import chex
+
+    from terranav_jax.train.config import net_config
+    from terranav_jax.train.dqn import make_train
+
+    cfg, stage = train_stage_config(kind, num_envs, iterations, chunks, buffer_size)
+    devs = _devices_for(num_envs, devices)
+    reset_peak_rss()
+    chex.clear_trace_counter()  # the chunk asserts one trace per trainer; a process may time several
+    t0 = time.perf_counter()
+    trainer = make_train(stage, net_config(cfg, stage), devices=devs if devs else None)
+    state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(seed), frozen=stage.freeze))
+    init_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    chunk = trainer.chunk.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    state, _ = jax.block_until_ready(chunk(state))  # warm-up: fills the buffer, starts learning
+    warmup_s = time.perf_counter() - t0
+    g0 = int(state.grad_steps)
+    t0 = time.perf_counter()
+    for _ in range(chunks):
+        state, metrics = chunk(state)
+    jax.block_until_ready((state, metrics))
+    wall = time.perf_counter() - t0
+    its = chunks * iterations
+    return {"stage": kind, "scenario": stage.scenario, "modalities": list(stage.modalities), "n": num_envs,
+            "devices": len(devs) if devs else 1, "iterations": its, "batch_size": stage.batch_size,
+            "grad_steps": int(state.grad_steps) - g0, "buffer_size": stage.buffer_size,
+            "init_s": init_s, "compile_s": compile_s, "warmup_chunk_s": warmup_s, "wall_s": wall,
+            "iterations_per_s": its / wall, "env_steps_per_s": its * num_envs / wall,
+            "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib()}
+
+
+def _f(v, fmt=".0f"):
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, fmt)
+
+
+def markdown(out: dict) -> str:
+    """The benchmark's result (main's JSON dict) as markdown tables."""
+    native = {r["n"]: r for r in out.get("native", [])}
+    lines = [f"# terranav_jax benchmark: {out['host']} {out['platform']} {out['device']}, "
+             f"{out['device_count']} device(s), {out['cpu_count']} cores, jax {out['jax']}, "
+             f"{out['steps']} steps per point", ""]
+    if out.get("results") or native:
+        lines += ["| mode | N | devices | env-steps/s | compile (s) | peak host RSS (MiB) | peak device (MiB) "
+                  "| x native MuJoCo |", "|---|---|---|---|---|---|---|---|"]
+        for r in out.get("results", []):
+            ratio = r["env_steps_per_s"] / native[r["n"]]["env_steps_per_s"] if r["n"] in native else None
+            lines.append(f"| {r['mode']} | {r['n']} | {r['devices']} | {_f(r['env_steps_per_s'])} "
+                         f"| {_f(r['compile_s'], '.1f')} | {_f(r['peak_rss_mib'])} | {_f(r['device_peak_mib'])} "
+                         f"| {_f(ratio, '.2f')} |")
+        for n, r in sorted(native.items()):
+            lines.append(f"| native MuJoCo ({r['threads']} threads) | {n} | - | {_f(r['env_steps_per_s'])} "
+                         f"| - | - | - | 1.00 |")
+    if out.get("training"):
+        lines += ["", "Training loop (jitted chunk: env step + replay + gradient updates)", "",
+                  "| stage | modalities | N | devices | batch | iterations/s | env-steps/s | grad steps "
+                  "| compile (s) | peak host RSS (MiB) | peak device (MiB) |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in out["training"]:
+            lines.append(f"| {r['stage']} ({r['scenario']}) | {'+'.join(r['modalities'])} | {r['n']} "
+                         f"| {r['devices']} | {r['batch_size']} | {_f(r['iterations_per_s'], '.2f')} "
+                         f"| {_f(r['env_steps_per_s'])} | {r['grad_steps']} | {_f(r['compile_s'], '.1f')} "
+                         f"| {_f(r['peak_rss_mib'])} | {_f(r['device_peak_mib'])} |")
+    return "\n".join(lines) + "\n"
 
 
 def plot(results: list[dict], native: dict, path: str) -> None:
@@ -138,56 +292,89 @@ def plot(results: list[dict], native: dict, path: str) -> None:
     plt.close(fig)
 
 
+def parse_devices(text: str):
+    if text == "auto":
+        return "auto"
+    n = int(text)
+    if n < 1:
+        raise ValueError(text)
+    return None if n == 1 else n
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", default="1,16,64,256,1024")
+    ap.add_argument("--sizes", default="1,16,64,256,1024", help="env batch sizes N ('' for none)")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--preset", default="paper", help="sensor resolution preset (paper: 100x100, 1024 points)")
+    ap.add_argument("--devices", default="auto", help="'auto' (every device where N divides) or a count")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--markdown", default=None, help="also write the markdown tables here")
     ap.add_argument("--plot", default=None)
     ap.add_argument("--no-native", action="store_true")
     ap.add_argument("--train", action="store_true", help="also time the training loop")
+    ap.add_argument("--train-stages", default="pose,full", help=f"from {sorted(TRAIN_STAGES)}")
+    ap.add_argument("--train-envs", default="32", help="comma-separated N for the training timing")
+    ap.add_argument("--train-iterations", type=int, default=20, help="iterations per chunk")
+    ap.add_argument("--train-chunks", type=int, default=2, help="timed chunks (after one warm-up chunk)")
+    ap.add_argument("--train-buffer", type=int, default=None, help="replay buffer size (default: the config's)")
     args = ap.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",")]
+        sizes = [int(s) for s in args.sizes.split(",") if s]
+        train_envs = [int(s) for s in args.train_envs.split(",") if s]
     except ValueError:
-        ap.error(f"--sizes: expected comma-separated integers, got {args.sizes!r}")
-    modes = args.modes.split(",")
-    bad = [m for m in modes if m not in MODES]
-    if bad or any(s < 1 for s in sizes) or args.steps < 1:
-        ap.error(f"--modes must be from {MODES}, --sizes and --steps positive (got {bad or args.sizes})")
+        ap.error(f"--sizes/--train-envs: expected comma-separated integers, got {args.sizes!r}, {args.train_envs!r}")
+    try:
+        devices = parse_devices(args.devices)
+    except ValueError:
+        ap.error(f"--devices: 'auto' or a positive integer, got {args.devices!r}")
+    if isinstance(devices, int) and devices > len(jax.devices()):
+        ap.error(f"--devices {devices}: only {len(jax.devices())} device(s) present")
+    modes = [m for m in args.modes.split(",") if m]
+    stages = [s for s in args.train_stages.split(",") if s]
+    bad = [m for m in modes if m not in MODES] + [s for s in stages if s not in TRAIN_STAGES]
+    if bad or any(s < 1 for s in sizes + train_envs) or args.steps < 1 or args.train_iterations < 1 \
+            or args.train_chunks < 1:
+        ap.error(f"--modes must be from {MODES}, --train-stages from {sorted(TRAIN_STAGES)}, sizes, "
+                 f"steps, iterations and chunks positive (got {bad or args.sizes})")
+    if isinstance(devices, int):
+        odd = [n for n in sizes + (train_envs if args.train else []) if n % devices]
+        if odd:
+            ap.error(f"--devices {devices}: N={odd} not divisible by {devices} (use --devices auto)")
     _enable_cache()
     device = jax.devices()[0]
-    print(f"# terranav_jax benchmark: {platform.node()} {device.platform} {device.device_kind}, "
-          f"{len(jax.devices())} device(s), {os.cpu_count()} cores, {args.steps} steps per point")
-    results, native = [], {}
+    out = {"host": platform.node(), "device": device.device_kind, "platform": device.platform,
+           "device_count": len(jax.devices()), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+           "steps": args.steps, "results": [], "native": [], "training": []}
+    print(markdown(out).splitlines()[0], flush=True)
+    native = {}
     for mode in modes:
         env = make_bench_env(mode, preset=args.preset)
         for n in sizes:
-            r = time_mjx(env, n, args.steps)
+            r = time_mjx(env, n, args.steps, devices=devices)
             r.pop("state")
-            results.append({"mode": mode, "n": n, **r})
-            print(f"  {mode:8s} N={n:5d}  {r['env_steps_per_s']:9.0f} env-steps/s  compile {r['compile_s']:6.1f}s", flush=True)
+            out["results"].append({"mode": mode, "n": n, **r})
+            print(f"  {mode:8s} N={n:5d} on {r['devices']} device(s)  {r['env_steps_per_s']:9.0f} env-steps/s  "
+                  f"compile {r['compile_s']:6.1f}s  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
             if mode == "physics" and not args.no_native:
                 native[n] = {"n": n, **time_native(env, n, args.steps)}
+    out["native"] = list(native.values())
+    if args.train:
+        for kind in stages:
+            for n in train_envs:
+                r = time_training(kind, n, args.train_iterations, args.train_chunks, devices, args.train_buffer)
+                out["training"].append(r)
+                print(f"  train {kind:5s} N={n:5d} on {r['devices']} device(s)  {r['iterations_per_s']:8.2f} it/s  "
+                      f"{r['env_steps_per_s']:9.0f} env-steps/s  compile {r['compile_s']:6.1f}s", flush=True)
+    md = markdown(out)
     print()
-    print("| mode | N | env-steps/s | compile (s) | peak host RSS (MiB) | x native MuJoCo |")
-    print("|---|---|---|---|---|---|")
-    for r in results:
-        ratio = r["env_steps_per_s"] / native[r["n"]]["env_steps_per_s"] if r["n"] in native else float("nan")
-        print(f"| {r['mode']} | {r['n']} | {r['env_steps_per_s']:.0f} | {r['compile_s']:.1f} | {r['peak_rss_mib']:.0f} | {ratio:.2f} |")
-    for n, r in sorted(native.items()):
-        print(f"| native MuJoCo ({r['threads']} threads) | {n} | {r['env_steps_per_s']:.0f} | - | - | 1.00 |")
-    train = time_training() if args.train else None
-    if train:
-        print(f"\ntraining loop: {train}")
-    out = {"device": device.device_kind, "platform": device.platform, "steps": args.steps,
-           "results": results, "native": list(native.values()), "training": train}
+    print(md, end="")
+    if args.markdown:
+        Path(args.markdown).write_text(md)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     if args.plot:
-        plot(results, native, args.plot)
+        plot(out["results"], native, args.plot)
     return 0
 
 

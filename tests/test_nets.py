@@ -291,6 +291,31 @@ def test_load_modules_copies_named_modules_and_rejects_mismatches(full):
         load_modules(params, vgg, ["image"])
 
 
+def test_policy_loaded_from_fewer_modalities_starts_as_the_source_policy(full):
+    """Curriculum warm start: a pose-only policy widened into pose+image+point (zero rows
+    for the new features) gives the pose-only network's Q-values, whatever the images."""
+    cfg, _, params = full
+    pose_cfg = dataclasses.replace(cfg, modalities=("pose",))
+    pose_params = fake_params(pose_cfg, seed=3)
+    loaded = load_modules(params, pose_params, ["pose", "policy"])
+    obs = random_obs(cfg, (5,), seed=4)
+    q_full = QNetwork(cfg).apply({"params": loaded}, obs)
+    q_pose = QNetwork(pose_cfg).apply({"params": pose_params}, {"pose": obs["pose"]})
+    chex.assert_trees_all_close(q_full, q_pose, atol=1e-5)
+    # the new rows are zero and the rest is the source's
+    ii = loaded["policy"]["lstm"]["ii"]["kernel"]
+    src_rows = pose_params["policy"]["lstm"]["ii"]["kernel"].shape[0]
+    np.testing.assert_array_equal(ii[-src_rows:], pose_params["policy"]["lstm"]["ii"]["kernel"])
+    assert not np.any(ii[:-src_rows])
+    # and the widened rows get gradients, so the policy can learn to use the new features
+    grads = jax.grad(lambda p: QNetwork(cfg).apply({"params": p}, obs).sum())(loaded)
+    assert np.abs(grads["policy"]["lstm"]["ii"]["kernel"][:-src_rows]).sum() > 0
+    # encoders are never widened
+    wider = fake_params(dataclasses.replace(cfg, pose_hidden=(32, 128)))
+    with pytest.raises(ValueError, match="pose"):
+        load_modules(params, wider, ["pose"])
+
+
 # ---------------------------------------------------------------- frame order (eqs. 17-18)
 
 

@@ -26,13 +26,17 @@ Choices (paper III-A-1 and Table III; see also the README):
   state; frozen leaves get zero gradients and zero updates, so they stay bit-identical.
   The mask is data, not a static argument, so every stage of one network shape shares a
   compiled program.
+* Devices: with several devices (`devices="auto"`, the default, or an explicit count) the
+  env batch and the replay buffer's env axis are sharded over a 'data' mesh and the rest is
+  replicated (sharding.py); `chunk` is compiled with those shardings, so env stepping is
+  data parallel and gradients are all-reduced. States must then come from `init_state` or
+  `trainer.shard(state)` (e.g. after restoring a checkpoint).
 """
 
 from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
@@ -42,7 +46,7 @@ from terranav_jax.env import EnvConfig, REWARD_PRESETS, RewardConfig, UGVEnv, ma
 from terranav_jax.env.ugv_env import FRAME_LAGS
 from terranav_jax.env.vec import VecEnv
 from terranav_jax.nets import NetConfig, QNetwork, dummy_observation, observation_shapes, trainable_mask
-from terranav_jax.train import replay
+from terranav_jax.train import replay, sharding
 from terranav_jax.train.config import StageConfig
 
 # Per-env metrics reported every iteration (the host turns done & valid into episode rows).
@@ -102,13 +106,34 @@ class Trainer(NamedTuple):
     venv: VecEnv
     stage: StageConfig
     net_cfg: NetConfig
+    mesh: Any = None  # jax.sharding.Mesh over the 'data' axis, or None (one device)
+    shardings: Any = None  # TrainState-shaped prefix of NamedShardings, or None
+    shard: Callable = jax.device_put  # TrainState (host or device) -> placed on `shardings`
 
     def __call__(self, key):
         return self.train(key)
 
 
-def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None) -> Trainer:
+def state_shardings(mesh) -> TrainState:
+    """The TrainState's shardings as a pytree prefix: env-axis leaves split over 'data'."""
+    rep, env_axis, rows = sharding.replicated(mesh), sharding.env_sharding(mesh), sharding.replay_sharding(mesh)
+    buffer = replay.ReplayState(frames=rows, step=rows, action=rows, reward=rows, done=rows, valid=rows, total=rep)
+    return TrainState(params=rep, target_params=rep, opt_state=rep, trainable=rep, buffer=buffer, env=env_axis,
+                      key=rep, iteration=rep, grad_steps=rep)
+
+
+def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None, devices="auto") -> Trainer:
+    """devices: "auto" (shard over every device when there are several and they divide
+    num_envs), None or 1 (one device), an int n or a list of devices (sharding.resolve_devices)."""
     env = env if env is not None else make_stage_env(stage)
+    devs = sharding.resolve_devices(stage.num_envs, devices)
+    mesh = sharding.make_mesh(devs) if devs else None
+    shardings = state_shardings(mesh) if mesh is not None else None
+    # the sampled batches (updates_per_iteration, batch_size, ...): split over the batch axis,
+    # so the loss and gradient are computed data parallel and their means all-reduced
+    batch_sharding = None
+    if mesh is not None and stage.batch_size % mesh.devices.size == 0:
+        batch_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, sharding.DATA))
     venv = VecEnv(env, stage.num_envs, stage.resets_per_step or None)
     net = QNetwork(net_cfg)
     if env.num_actions != net_cfg.num_actions:
@@ -219,12 +244,17 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         m = env_state.metrics
         buffer = replay.add(state.buffer, obs, state.env.info["step"], action,
                             env_state.reward * stage.reward_scale, env_state.done, m["valid"])
+        if mesh is not None:  # keep the env axis split inside the loop body, too
+            env_state = jax.lax.with_sharding_constraint(env_state, shardings.env)
+            buffer = jax.lax.with_sharding_constraint(buffer, shardings.buffer)
 
         # learn: updates_per_iteration gradient steps once enough rows are stored. The
         # batches are drawn here, outside the cond and the scan: passing the (large) buffer
         # into their bodies makes XLA copy it every iteration.
         keys = jax.random.split(k_learn, stage.updates_per_iteration)
         batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.batch_size, lags))(keys)
+        if batch_sharding is not None:  # data-parallel learning: each device takes a slice of
+            batches = jax.lax.with_sharding_constraint(batches, batch_sharding)  # the batch
 
         def learn(carry):
             def one(carry, batch):
@@ -259,18 +289,37 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
                                iteration=state.iteration + 1, grad_steps=grad_steps)
         return new_state, metrics
 
-    @chex.assert_max_traces(n=1)
+    traces = [0]  # per trainer (chex's counter is keyed by the definition site, shared by stages)
+
     def _chunk(state: TrainState):
+        traces[0] += 1
+        if traces[0] > 1:  # a second trace means the state's shapes/dtypes/shardings changed
+            raise AssertionError(f"stage {stage.name!r}: the training chunk was traced {traces[0]} times; "
+                                 "it must compile once per trainer")
         return jax.lax.scan(iteration, state, None, length=stage.chunk_iterations)
 
-    chunk = jax.jit(_chunk, donate_argnums=0)
+    if mesh is None:
+        chunk = jax.jit(_chunk, donate_argnums=0)
+        init_jit = jax.jit(init)
+
+        def shard(state):
+            return jax.device_put(state)
+    else:
+        # metrics come back replicated (small), so the host can read them on every process
+        chunk = jax.jit(_chunk, donate_argnums=0, in_shardings=(shardings,),
+                        out_shardings=(shardings, sharding.replicated(mesh)))
+        init_jit = jax.jit(init, out_shardings=shardings)
+
+        def shard(state):
+            return sharding.put(state, shardings)
     update_jit = jax.jit(update)
-    init_jit = jax.jit(init)
 
     def init_state(key, params=None, frozen=()):
         if params is None:
             params = jax.jit(lambda k: net.init(jax.random.split(k, 3)[1], dummy_observation(net_cfg))["params"])(key)
         trainable = jax.tree.map(jnp.asarray, trainable_mask(params, tuple(frozen)))
+        if mesh is not None:  # the inputs replicated on the mesh (they may sit on one device)
+            key, params, trainable = sharding.put((key, params, trainable), sharding.replicated(mesh))
         return init_jit(key, params, trainable)
 
     def train(key):
@@ -282,4 +331,4 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         return state, jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
     return Trainer(init=init, init_state=init_state, chunk=chunk, train=train, loss_fn=loss_fn, update=update_jit, tx=tx, net=net,
-                   env=env, venv=venv, stage=stage, net_cfg=net_cfg)
+                   env=env, venv=venv, stage=stage, net_cfg=net_cfg, mesh=mesh, shardings=shardings, shard=shard)

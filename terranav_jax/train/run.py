@@ -263,7 +263,7 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
         params_like = param_shapes(net_cfg)
         like = jax.eval_shape(trainer.init, k_init, params_like, trainable_mask(params_like, frozen))
         state, meta = ckpt.restore(like)
-        state = jax.device_put(state)
+        state = trainer.shard(state)  # onto the trainer's devices (sharded over several)
     else:
         params = initial_params(run_dir, cfg, stage, net_cfg, k_params)
         state = trainer.init_state(k_init, params, frozen)

@@ -1,0 +1,76 @@
+"""The throughput benchmark at a tiny size: env stepping (physics, N=2, 2 steps), native
+MuJoCo, the training-loop timing (pose stage, N=2) and the JSON / markdown it writes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from terranav_jax import benchmark as bench
+
+
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bench")
+    js, md = d / "bench.json", d / "bench.md"
+    rc = bench.main(["--sizes", "2", "--modes", "physics", "--steps", "2", "--train", "--train-stages", "pose",
+                     "--train-envs", "2", "--train-iterations", "2", "--train-chunks", "1", "--train-buffer", "64",
+                     "--json", str(js), "--markdown", str(md)])
+    assert rc == 0
+    return json.loads(js.read_text()), md.read_text()
+
+
+def positive(*xs):
+    return all(isinstance(x, (int, float)) and np.isfinite(x) and x > 0 for x in xs)
+
+
+def test_env_stepping_rows(ran):
+    out, _ = ran
+    for k in ("host", "device", "platform", "device_count", "cpu_count", "jax", "steps"):
+        assert k in out, k
+    (r,) = out["results"]
+    assert (r["mode"], r["n"], r["devices"]) == ("physics", 2, 1)
+    assert positive(r["env_steps_per_s"], r["compile_s"], r["reset_compile_s"], r["wall_s"], r["peak_rss_mib"])
+    assert "state" not in r
+    (nat,) = out["native"]
+    assert nat["n"] == 2 and positive(nat["env_steps_per_s"], nat["physics_steps_per_s"], nat["threads"])
+
+
+def test_training_rows(ran):
+    out, _ = ran
+    (t,) = out["training"]
+    assert (t["stage"], t["n"], t["devices"], t["iterations"], t["modalities"]) == ("pose", 2, 1, 2, ["pose"])
+    assert t["grad_steps"] == 2  # learning runs in the timed chunk
+    assert positive(t["iterations_per_s"], t["env_steps_per_s"], t["compile_s"], t["init_s"], t["peak_rss_mib"])
+    np.testing.assert_allclose(t["env_steps_per_s"], 2 * t["iterations_per_s"])
+
+
+def test_markdown_tables(ran):
+    out, md = ran
+    assert md == bench.markdown(out)
+    lines = md.splitlines()
+    assert lines[0].startswith("# terranav_jax benchmark:")
+    rows = [ln for ln in lines if ln.startswith("| physics | 2 | 1 |")]
+    assert len(rows) == 1 and rows[0].count("|") == 9
+    assert any(ln.startswith("| native MuJoCo (") for ln in lines)
+    assert any(ln.startswith("| pose (flat_open) | pose | 2 | 1 | 1024 |") for ln in lines)
+    header = [ln for ln in lines if ln.startswith("| stage |")]
+    assert len(header) == 1 and "iterations/s" in header[0] and "compile (s)" in header[0]
+
+
+def test_bad_arguments_are_refused():
+    for argv in (["--modes", "sonar"], ["--sizes", "two"], ["--devices", "0"], ["--devices", "64"],
+                 ["--train-stages", "legs"]):
+        with pytest.raises(SystemExit) as e:
+            bench.main(argv)
+        assert e.value.code == 2, argv
+
+
+def test_peak_memory_helpers():
+    assert bench.peak_rss_mib() > 0
+    if bench.reset_peak_rss():  # Linux: the high-water mark restarts from the current RSS
+        assert bench.peak_rss_mib() > 0
+    dev = bench.device_peak_mib()
+    assert dev is None or dev >= 0
