@@ -92,6 +92,8 @@ class Policy:
     stage: str | None = None
     modalities: tuple[str, ...] = ("pose",)
     net: dict | None = None  # the NetConfig as a dict (greedy only)
+    run_name: str | None = None  # the training run's config `name` (greedy only)
+    train_scenario: str | None = None  # the scenario the stage trained on (greedy only)
 
 
 def _random_q(params, obs, key, actions):
@@ -126,9 +128,12 @@ def baseline_policy(name: str, reward: str = "R") -> Policy:
                   cache_key=("baseline", name))
 
 
-def variant_name(net_cfg) -> str:
-    """The paper's name for a network config (see terranav_jax.nets.VARIANTS)."""
-    mods = tuple(net_cfg.modalities)
+def variant_of(modalities, image_encoder: str = "difenet", use_lstm: bool = True) -> str:
+    """The paper's network names (terranav_jax.nets.VARIANTS keys) from a stage's settings.
+
+    The one place this mapping lives: `variant_name` (a NetConfig) and the report's run reader
+    (`terranav_jax.report.runs`, a stage's plain YAML) both use it."""
+    mods = tuple(m for m in ("pose", "image", "point", "laser", "rgb") if m in set(modalities))
     if "laser" in mods:
         return "laser_only"
     if "rgb" in mods:
@@ -136,10 +141,15 @@ def variant_name(net_cfg) -> str:
     if mods == ("pose",):
         return "pose"
     if mods == ("pose", "image"):
-        if net_cfg.image_encoder != "difenet":
-            return net_cfg.image_encoder
-        return "pose_image" if net_cfg.use_lstm else "difenet_no_lstm"
+        if image_encoder != "difenet":
+            return image_encoder
+        return "pose_image" if use_lstm else "difenet_no_lstm"
     return "_".join(mods)
+
+
+def variant_name(net_cfg) -> str:
+    """The paper's name for a network config (see terranav_jax.nets.VARIANTS)."""
+    return variant_of(net_cfg.modalities, net_cfg.image_encoder, net_cfg.use_lstm)
 
 
 def _find_stage(checkpoint: str | os.PathLike, stage: str | None):
@@ -218,7 +228,8 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
 
     return Policy(name="greedy", variant=variant_name(net_cfg), apply=greedy, params=params, obs_keys=keys,
                   env_config=env_cfg, cache_key=("greedy", net_cfg), checkpoint=str(stage_dir), stage=st.name,
-                  modalities=tuple(net_cfg.modalities), net=dataclasses.asdict(net_cfg))
+                  modalities=tuple(net_cfg.modalities), net=dataclasses.asdict(net_cfg), run_name=cfg.name,
+                  train_scenario=st.scenario)
 
 
 # ---------------------------------------------------------------- the rollout
@@ -456,6 +467,7 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
         "scenario": sc.name, "scenario_file": scenario_file, "overrides": dict(overrides or {}),
         "protocol": protocol, "seed": int(seed), "seed_drawn": seed_drawn, "episodes": int(episodes),
         "policy": policy.name, "variant": policy.variant, "checkpoint": policy.checkpoint, "stage": policy.stage,
+        "run_name": policy.run_name, "train_scenario": policy.train_scenario,
         "modalities": list(policy.modalities), "reward_terms": list(env.config.reward.terms),
         "r_goal": float(env.config.reward.r_goal), "control_dt": float(env.config.control_dt),
         "max_steps": int(sc.max_steps), "loop_steps": int(steps), "all_finished": bool(records["finished"].all()),

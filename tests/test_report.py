@@ -152,3 +152,66 @@ def test_paper_tables_are_complete():
         assert len(row) == len(M.METRIC_KEYS)
     for _, row in T.TABLE_VI.values():
         assert len(row) == len(T.TABLE_VI_KEYS)
+
+
+def _fake_run(root, name, stages, checkpoint=True):
+    d = root / f"{name}-20260101-000000"
+    d.mkdir()
+    (d / "config.yaml").write_text(yaml.safe_dump({"name": name, "stages": stages}))
+    for i, st in enumerate(stages):
+        _write_stage(d / st["name"], _curve(200, -400, 900, 80, i))
+        if checkpoint:
+            (d / st["name"] / "checkpoints" / "10").mkdir(parents=True)
+    return d
+
+
+def test_baseline_runs_fill_their_rows(tmp_path):
+    """The configs/baselines/ runs (found by run name) win Tables VI and VII over other runs of the
+    same network; the curriculum fills what no baseline run covers; Table IV finds nonseparated."""
+    from terranav_jax.report.build import _vii_rank, find_non_separated, table_vi_stages, table_vii_stages
+    from terranav_jax.report.runs import Evaluation, collect
+
+    img = dict(modalities=["pose", "image"], freeze=["pose"], load={"pose": "x"})
+    cur = _fake_run(tmp_path, "curriculum", [
+        dict(name="stage1_pose", scenario="flat_open", modalities=["pose"]),
+        dict(name="stage2_image", scenario="flat_obstacle", **img),
+        dict(name="stage4_full", scenario="rugged_obstacle", modalities=["pose", "image", "point"],
+             freeze=["pose", "image", "point"])])
+    runs_in = [cur]
+    for name, scenario, extra in [("difenet", "flat_obstacle", {}), ("pose_image", "rugged_obstacle", {}),
+                                  ("vgg16", "flat_obstacle", {"net": {"image_encoder": "vgg16"}})]:
+        runs_in.append(_fake_run(tmp_path, f"baseline_{name}", [dict(name=f"baseline_{name}", scenario=scenario,
+                                                                     **img, **extra)]))
+    runs_in.append(_fake_run(tmp_path, "baseline_laser_only", [dict(
+        name="baseline_laser_only", scenario="rugged_obstacle", modalities=["pose", "laser"], net={"use_lstm": False},
+        freeze=["pose"], load={"pose": "x"})]))
+    runs_in.append(_fake_run(tmp_path, "nonseparated", [dict(
+        name="nonseparated", scenario="rugged_obstacle", modalities=["pose", "image", "point"])]))
+    runs, _, problems = collect([str(p) for p in runs_in])
+    assert not problems
+    vi = table_vi_stages(runs)
+    assert vi["pose_image"].run.name == "baseline_difenet"  # not the curriculum's stage 2 given first
+    assert vi["vgg16"].run.name == "baseline_vgg16" and "resnet18" not in vi
+    vii = table_vii_stages(runs)
+    assert vii["pose_image"].run.name == "baseline_pose_image"  # trained on rugged_obstacle
+    assert vii["laser_only"].run.name == "baseline_laser_only"
+    assert vii["pose_image_point"].name == "stage4_full"  # no baseline run: the curriculum's final stage
+    assert "rgb_only" not in vii and "pose_point" not in vii
+    non, why = find_non_separated(runs)
+    assert non.name == "nonseparated"
+    # several evaluations of one network: the baseline run's first, then one trained on rugged_obstacle
+    evs = [Evaluation(tmp_path / f"{i}.json", {"variant": "pose_image", "scenario": "test_c_pit", **d})
+           for i, d in enumerate([{"train_scenario": "flat_obstacle", "run_name": "curriculum"},
+                                  {"train_scenario": "rugged_obstacle", "run_name": "other"},
+                                  {"train_scenario": "rugged_obstacle", "run_name": "baseline_pose_image"}])]
+    assert [e.path.stem for e in sorted(evs, key=_vii_rank)] == ["2", "1", "0"]
+
+
+def test_variant_names_have_one_definition():
+    from terranav_jax import evaluate
+    from terranav_jax.nets import VARIANTS, get_variant
+    from terranav_jax.report import runs
+
+    assert runs.variant_of is evaluate.variant_of
+    for name in VARIANTS:
+        assert evaluate.variant_name(get_variant(name)) == name

@@ -254,7 +254,9 @@ def test_shipped_sensor_configs_validate():
     assert [s.scenario for s in cfg.stages] == ["flat_open", "flat_obstacle", "rugged_open", "rugged_obstacle"]
     assert [s.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
     assert [s.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
-    assert cfg.stages[3].load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point"}
+    assert cfg.stages[3].load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
+                                  "policy": "stage2_image"}  # policy: the curriculum's warm start
+    assert [s.load.get("policy") for s in cfg.stages] == [None, "stage1_pose", "stage1_pose", "stage2_image"]
     assert [s.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
     # the sensors are sized for the network (cpu preset: 50 x 50 depth, 64 points)
     from terranav_jax.train.dqn import stage_env_config
@@ -279,3 +281,91 @@ def test_ctrl_c_requests_a_clean_stop_then_aborts():
         with pytest.raises(KeyboardInterrupt):  # second Ctrl-C: abort at once
             os.kill(os.getpid(), signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+
+
+# ---------------------------------------------------------------- issue-6 baselines
+BASELINES = {  # configs/baselines/<file>: (network variant, training scene, reward)
+    "difenet": ("pose_image", "flat_obstacle", "R2"),
+    "difenet_no_lstm": ("difenet_no_lstm", "flat_obstacle", "R2"),
+    "vgg16": ("vgg16", "flat_obstacle", "R2"),
+    "resnet18": ("resnet18", "flat_obstacle", "R2"),
+    "resnet50": ("resnet50", "flat_obstacle", "R2"),
+    "laser_only": ("laser_only", "rugged_obstacle", "R"),
+    "rgb_only": ("rgb_only", "rugged_obstacle", "R"),
+    "pose_image": ("pose_image", "rugged_obstacle", "R"),
+    "pose_point": ("pose_point", "rugged_obstacle", "R"),
+    "pose_image_point": ("pose_image_point", "rugged_obstacle", "R"),
+}
+
+
+def test_baseline_configs_validate():
+    from terranav_jax.evaluate import variant_name
+    from terranav_jax.report import tables as T
+    from terranav_jax.train.dqn import stage_env_config
+
+    files = sorted(p.stem for p in (CONFIG_DIR / "baselines").glob("*.yaml"))
+    assert files == sorted(BASELINES)
+    for name, (variant, scenario, reward) in BASELINES.items():
+        cfg = load_config(CONFIG_DIR / "baselines" / f"{name}.yaml", check_sources=False)
+        (st,) = cfg.stages
+        net = net_config(cfg, st)
+        assert variant_name(net) == variant, name
+        assert (st.scenario, st.reward, st.r_goal, cfg.net_preset) == (scenario, reward, 1000.0, "cpu"), name
+        assert "pose" in st.freeze and "pose" in st.load, name  # the shared frozen stage-1 pose module
+        assert st.num_envs == 32 and st.batch_size == 32, name
+        assert (750 if name == "resnet50" else 1500) <= st.iterations <= 3000, name  # cut: ResNet50 is slow
+        # the report finds each run by its name (Table VI / VII rows)
+        table_runs = T.TABLE_VI_RUNS if scenario == "flat_obstacle" else T.TABLE_VII_RUNS
+        assert table_runs[variant] == cfg.name, name
+        sens = stage_env_config(st).sensors
+        assert set(sens.modalities) == {config_sensor for m, config_sensor in
+                                        (("image", "depth"), ("point", "points"), ("laser", "laser"),
+                                         ("rgb", "rgb")) if m in st.modalities}, name
+        if sens.laser is not None:
+            assert sens.laser.n_beams == net.num_beams == 10
+        if sens.rgb is not None:
+            assert (sens.rgb.height, sens.rgb.width) == tuple(net.image_size)
+    with pytest.raises(ConfigError, match=r"sensors\.laser\.n_beam"):
+        load_config(CONFIG_DIR / "baselines" / "laser_only.yaml", ["sensors.laser.n_beam=5"], check_sources=False)
+    with pytest.raises(ConfigError, match=r"freeze: module 'laser' is frozen but not loaded"):  # a real module
+        load_config(CONFIG_DIR / "baselines" / "rgb_only.yaml", ["modalities=[pose,laser]", "freeze=[pose,laser]"],
+                    check_sources=False)
+
+
+TINY_IMAGE = {"image_size": [14, 14], "conv_channels": [4, 4, 4], "conv_strides": [2, 1, 1], "image_fc": 8,
+              "image_features": 8, "laser_hidden": [8, 8]}
+
+
+@pytest.mark.parametrize("modality", ["laser", "rgb"])
+def test_laser_and_rgb_baselines_train_round_trip(modality, tmp_path):
+    """Laser-only / RGB-only: the env senses the modality, the replay stores it, a stage trains
+    (learner updates happen), checkpoints and evaluates, and the checkpoint loads back as a
+    greedy policy of the right variant."""
+    from terranav_jax.evaluate import checkpoint_policy
+    from terranav_jax.train.config import to_dict
+
+    if not jax.config.jax_compilation_cache_dir:
+        enable_compilation_cache()
+    chex.clear_trace_counter()  # `_chunk` may trace once per trainer; this is a new trainer
+    cfg = tiny_config(tmp_path, modalities=["pose", modality], reward="R", scenario="flat_obstacle",
+                      iterations=CHUNK, eval_episodes=2, stages=[{"name": "a", "net": {"use_lstm": False,
+                                                                                        **TINY_IMAGE}}])
+    st = cfg.stages[0]
+    net = net_config(cfg, st)
+    trainer = make_train(st, net)
+    obs = jax.eval_shape(trainer.env.reset, jax.random.PRNGKey(0)).obs
+    want = {"laser": (10,), "rgb": (14, 14, 3)}[modality]
+    assert tuple(obs[modality].shape) == want
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "config.yaml").write_text(json.dumps(to_dict(cfg)))  # as `run` writes it (JSON is YAML)
+    result = run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    assert not result.get("interrupted")
+    params = ckpt_lib.load_params(tmp_path / "run" / "a")
+    assert modality in params and "policy" in params
+    with (tmp_path / "run" / "a" / "iterations.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == CHUNK and int(rows[-1]["grad_steps"]) > 0  # the learner did update
+    assert (tmp_path / "run" / "a" / "eval_final.json").exists()
+    policy = checkpoint_policy(tmp_path / "run")
+    assert policy.variant == f"{modality}_only" and modality in policy.obs_keys
+    assert policy.train_scenario == "flat_obstacle" and policy.run_name == "tiny"

@@ -38,8 +38,11 @@ def find_separated(runs: list[Run]) -> tuple[Run | None, str]:
 
 def find_non_separated(runs: list[Run]) -> tuple[Run | None, str]:
     for r in runs:
-        if r.label in ("non_separated", "nonseparated", "non-separated"):
+        if r.label in T.NON_SEPARATED_RUNS:
             return r, "labelled"
+    for r in runs:
+        if r.name in T.NON_SEPARATED_RUNS and r.final is not None and not r.final.freeze:
+            return r, f"run name `{r.name}`"
     for r in runs:
         f = r.final
         if f is not None and len(r.stages) == 1 and not f.freeze and {"image", "point"} <= set(f.modalities):
@@ -153,6 +156,14 @@ def table_vi_stages(runs) -> dict[str, Stage]:
                 break
         if key in out:
             continue
+        for r in runs:  # then the baseline run of configs/baselines/ (the rows' shared budget)
+            st = next((s for s in r.stages if r.name == T.TABLE_VI_RUNS.get(key) and s.variant == key
+                       and s.returns.size), None)
+            if st is not None:
+                out[key] = st
+                break
+        if key in out:
+            continue
         for r in runs:
             st = next((s for s in r.stages if s.variant == key and s.scenario == T.TABLE_VI_SCENARIO
                        and s.returns.size), None)
@@ -190,8 +201,46 @@ def section_vi(runs, window) -> tuple[str, list]:
     return md, curves
 
 
+def table_vii_stages(runs) -> dict[str, Stage]:
+    """The checkpointed stage each Table VII row evaluates: a run labelled with the row's key,
+    else the row's baseline run (configs/baselines/<key>.yaml), else a stage of that network
+    trained on rugged_obstacle, else any stage of that network (first run given first)."""
+    out = {}
+    for key in T.TABLE_VII:
+        cands = []
+        for r in runs:
+            for st in r.stages:
+                if not st.has_checkpoint:
+                    continue
+                if r.explicit_label and r.label == key and (st.variant == key or st is r.final):
+                    rank = 0
+                elif st.variant != key:
+                    continue
+                elif r.name == T.TABLE_VII_RUNS[key]:
+                    rank = 1
+                elif st.scenario == T.TABLE_VII_SCENARIO:
+                    rank = 2
+                else:
+                    rank = 3
+                cands.append((rank, len(cands), st))
+        if cands:
+            out[key] = min(cands, key=lambda c: c[:2])[2]
+    return out
+
+
+def _vii_rank(ev: Evaluation) -> int:
+    """Which evaluation of a network fills its Table VII row when several exist (lowest first)."""
+    if ev.label is not None:
+        return 0
+    if ev.data.get("run_name") is not None and ev.data.get("run_name") == T.TABLE_VII_RUNS.get(ev.name):
+        return 1
+    if ev.data.get("train_scenario") == T.TABLE_VII_SCENARIO:
+        return 2
+    return 3
+
+
 def section_vii(evals) -> tuple[str, str, list]:
-    scene_evals = [e for e in evals if e.scenario in T.TEST_SCENES]
+    scene_evals = sorted((e for e in evals if e.scenario in T.TEST_SCENES), key=_vii_rank)  # stable
     groups: dict[str, dict[str, Evaluation]] = {}
     for ev in scene_evals:
         groups.setdefault(ev.name, {}).setdefault(ev.scenario, ev)
@@ -315,9 +364,10 @@ def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = Non
     to out_dir/evaluations (skipping those already there unless `force`).
 
     Table V: each stage whose network is in a row, on that row's scene and protocol, under
-    the stage's own reward. Table VII: each Table VII network (preferring the stage trained
-    on rugged_obstacle) and each baseline on the five test scenes with `fixed_seed` (so all
-    meet the same worlds), under the full reward R with r_goal 1000."""
+    the stage's own reward. Table VII: each Table VII network (one stage per row, chosen by
+    `table_vii_stages`; a labelled run's own networks too) and each baseline on the five
+    test scenes with `fixed_seed` (so all meet the same worlds), under the full reward R with
+    r_goal 1000."""
     from terranav_jax import evaluate as E
     from terranav_jax.report.runs import read_evaluation
 
@@ -330,14 +380,18 @@ def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = Non
                 if variant == st.variant:
                     n = episodes_v or T.TABLE_V_EPISODES[protocol]
                     jobs.append((f"{run.label}-{st.name}", st, scenario, protocol, n, None))
-        vii = {}
-        for st in run.stages:
-            if st.has_checkpoint and st.variant in T.TABLE_VII:
-                if st.variant not in vii or st.scenario == "rugged_obstacle":
-                    vii[st.variant] = st
-        for st in vii.values():
-            for scene in T.TEST_SCENES:
-                jobs.append((f"{run.label}-{st.name}", st, scene, "fixed_seed", episodes_vii, "R"))
+        if run.explicit_label and run.label not in T.TABLE_VII:  # a labelled run gets rows of its own
+            vii = {}
+            for st in run.stages:
+                if st.has_checkpoint and st.variant in T.TABLE_VII:
+                    if st.variant not in vii or st.scenario == T.TABLE_VII_SCENARIO:
+                        vii[st.variant] = st
+            for st in vii.values():
+                for scene in T.TEST_SCENES:
+                    jobs.append((f"{run.label}-{st.name}", st, scene, "fixed_seed", episodes_vii, "R"))
+    for st in table_vii_stages(runs).values():  # one stage per Table VII row, across all runs
+        for scene in T.TEST_SCENES:
+            jobs.append((f"{st.run.label}-{st.name}", st, scene, "fixed_seed", episodes_vii, "R"))
     for b in baselines:
         for scene in T.TEST_SCENES:
             jobs.append((f"baseline-{b}", b, scene, "fixed_seed", episodes_vii, "R"))

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from terranav_jax.evaluate import variant_of  # noqa: F401  (re-exported: the report's name for it)
+
 
 @dataclasses.dataclass
 class Stage:
@@ -58,22 +60,6 @@ class Run:
     @property
     def final(self) -> Stage | None:
         return self.stages[-1] if self.stages else None
-
-
-def variant_of(modalities, image_encoder: str = "difenet", use_lstm: bool = True) -> str:
-    """The paper's network names (terranav_jax.nets.VARIANTS keys) from a stage's settings."""
-    mods = tuple(m for m in ("pose", "image", "point", "laser", "rgb") if m in set(modalities))
-    if "laser" in mods:
-        return "laser_only"
-    if "rgb" in mods:
-        return "rgb_only"
-    if mods == ("pose",):
-        return "pose"
-    if mods == ("pose", "image"):
-        if image_encoder != "difenet":
-            return image_encoder
-        return "pose_image" if use_lstm else "difenet_no_lstm"
-    return "_".join(mods)
 
 
 def _read_csv(path: Path) -> list[dict]:

@@ -39,6 +39,10 @@ TABLE_VI = {
     "difenet_no_lstm": ("DifeNet (without LSTM)", (-406.6, 1265, -406.6, 1250, 1656.6, 317, 1159)),
     "pose_image": ("DifeNet (Ours)", (-473.5, 1394, -473.5, 1350, 1823.5, 594, 1364)),
 }
+# The run names (`name:` of configs/baselines/*.yaml) that train each row's network with the
+# baselines' shared budget; the report prefers them over other runs of the same network.
+TABLE_VI_RUNS = {"vgg16": "baseline_vgg16", "resnet18": "baseline_resnet18", "resnet50": "baseline_resnet50",
+                 "difenet_no_lstm": "baseline_difenet_no_lstm", "pose_image": "baseline_difenet"}
 TABLE_VI_KEYS = ("min", "max", "start", "end", "delta", "convergence_episode", "convergence_value")
 TABLE_VI_SCENARIO = "flat_obstacle"
 
@@ -50,6 +54,9 @@ TABLE_VII = {
     "pose_point": ("Pose+Point", (0.6, 0.1, 0.3, 0.897, 26.269, 0.437, 405.95)),
     "pose_image_point": ("Pose+Image+Point", (0.9, 0.0, 0.1, 0.938, 22.140, 8.140, 1166.058)),
 }
+TABLE_VII_RUNS = {k: f"baseline_{k}" for k in TABLE_VII}  # configs/baselines/<key>.yaml
+TABLE_VII_SCENARIO = "rugged_obstacle"  # the Table VII networks' training scene
+NON_SEPARATED_RUNS = ("non_separated", "nonseparated", "non-separated")  # labels or run names (Table IV)
 TEST_SCENES = {
     "test_a_boulders": "(a) boulders",
     "test_b_boulders_obstacles": "(b) boulders + obstacles",

@@ -41,8 +41,8 @@ import yaml
 REPO_ROOT = Path(__file__).resolve().parents[2]
 CONFIG_DIR = REPO_ROOT / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "curriculum.yaml"
-NET_MODULES = ("pose", "image", "point", "policy")
-TRAIN_MODALITIES = ("pose", "image", "point")
+NET_MODULES = ("pose", "image", "point", "laser", "rgb", "policy")
+TRAIN_MODALITIES = ("pose", "image", "point", "laser", "rgb")  # laser / rgb: the Table VII baselines
 
 
 class ConfigError(ValueError):
@@ -361,24 +361,30 @@ def net_config(cfg: RunConfig, stage: StageConfig):
         raise ConfigError(f"net / stages.{stage.name}.net: {e}") from None
 
 
-SENSOR_OF = {"image": "depth", "point": "points"}  # training modality -> sensor modality
+SENSOR_OF = {"image": "depth", "point": "points", "laser": "laser", "rgb": "rgb"}  # training -> sensor modality
 
 
 def resolve_sensors(cfg: RunConfig, stage: StageConfig) -> dict:
     """The stage's `sensors` with the network's sizes filled in (unless set explicitly):
-    {'preset': net_preset, 'depth': {'height', 'width'} = net image_size, 'points':
-    {'n_points'} = net num_points}. The resolved config then describes the env on its own."""
+    {'preset': net_preset, 'depth' and 'rgb': {'height', 'width'} = net image_size, 'points':
+    {'n_points'} = net num_points, 'laser': {'n_beams'} = net num_beams}. The resolved config then
+    describes the env on its own."""
     sensed = [SENSOR_OF[m] for m in stage.modalities if m in SENSOR_OF]
     if not sensed:
         return dict(stage.sensors)
     net_cfg = net_config(cfg, stage)
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in stage.sensors.items()}
     out.setdefault("preset", cfg.net_preset)
-    if "depth" in sensed:
-        d = out.setdefault("depth", {})
-        if isinstance(d, dict):
-            d.setdefault("height", int(net_cfg.image_size[0]))
-            d.setdefault("width", int(net_cfg.image_size[1]))
+    for cam in ("depth", "rgb"):
+        if cam in sensed:
+            d = out.setdefault(cam, {})
+            if isinstance(d, dict):
+                d.setdefault("height", int(net_cfg.image_size[0]))
+                d.setdefault("width", int(net_cfg.image_size[1]))
+    if "laser" in sensed:
+        la = out.setdefault("laser", {})
+        if isinstance(la, dict):
+            la.setdefault("n_beams", int(net_cfg.num_beams))
     if "points" in sensed:
         p = out.setdefault("points", {})
         if isinstance(p, dict):
@@ -388,8 +394,9 @@ def resolve_sensors(cfg: RunConfig, stage: StageConfig) -> dict:
 
 def sensor_config(modalities: tuple[str, ...], overrides: dict):
     """The env's SensorConfig for the sensed modalities ('image' -> depth camera, 'point' ->
-    local point cloud). `overrides` is the stage's resolved `sensors` mapping: 'preset'
-    (cpu / paper sensor defaults) and per-sensor field values ({'depth': {...}, 'points': {...}})."""
+    local point cloud, 'laser' -> 10-beam laser scan, 'rgb' -> shaded RGB image). `overrides`
+    is the stage's resolved `sensors` mapping: 'preset' (cpu / paper sensor defaults) and
+    per-sensor field values ({'depth': {...}, 'points': {...}, 'laser': {...}, 'rgb': {...}})."""
     try:
         from terranav_jax.env import sensors
     except ImportError as e:  # pragma: no cover - depends on the sensors work
