@@ -275,12 +275,14 @@ def test_ctrl_c_requests_a_clean_stop_then_aborts():
     import os
     import signal
 
+    before = signal.getsignal(signal.SIGINT)  # default_int_handler, or SIG_IGN under nohup / `&`
     with StopFlag() as stop:
+        assert signal.getsignal(signal.SIGINT) is not before
         os.kill(os.getpid(), signal.SIGINT)  # first Ctrl-C: only a request (saved after the chunk)
         assert stop.requested
         with pytest.raises(KeyboardInterrupt):  # second Ctrl-C: abort at once
             os.kill(os.getpid(), signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(signal.SIGINT) is before  # the previous handler is restored
 
 
 # ---------------------------------------------------------------- issue-6 baselines
