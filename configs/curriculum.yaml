@@ -18,6 +18,12 @@ defaults:
   target_period: 50             # hard target copy every 50 gradient steps
   reward_scale: 0.1             # the learner sees rewards / 10 (logs and evals are raw)
   eval_episodes: 100
+  # Model selection (our choice): a greedy evaluation on 100 VALIDATION episodes every 500
+  # iterations, and the best one's parameters become the stage's result (the checkpoint the
+  # next stages load). The final evaluation runs on separate test episodes. Why: greedy
+  # success oscillates under DQN (e.g. stage 2 at 0.90 after 96k steps, 0.74 after 128k).
+  eval_every: 500
+  select_best: true
   checkpoint_every: 500
 stages:
   - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
@@ -48,7 +54,7 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}
     freeze: [pose]
-    iterations: 4000
+    iterations: 5000            # 160k env steps: this stage is cheap (no camera)
     batch_size: 32
     updates_per_iteration: 2
     buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB

@@ -31,12 +31,11 @@ Protocols (Table V; the episode keys, hence worlds, starts and goals, follow fro
                 (Table V, Image: "100 tests with a fixed random seed to ensure
                 consistency"). In this seeded simulator both protocols are reproducible;
                 they differ in the seed default and the key stream.
-``centreline``  the scenario with ``start_goal.mode: centreline``: starts on parallel lanes
-                across the centreline, the goal straight ahead; episode i drives lane
-                ``i mod P`` (P = ``start_goal.centreline_points``, 10 by default), so
-                ``--episodes 10`` is Table V's "10 initial points along the centreline"
-                (fixed seed, default 0). Note: each lane gets its own terrain draw (the env
-                samples the lane from the reset key), not one shared terrain.
+``centreline``  the scenario with ``start_goal.mode: centreline``: starts on P parallel
+                lanes across the centreline (P = ``start_goal.centreline_points``, 10 by
+                default), each facing its goal straight ahead, all on ONE terrain: episode
+                i drives lane ``i mod P`` of terrain ``i // P`` (fixed seed, default 0).
+                ``--episodes 10`` is Table V's "10 initial points along the centreline".
 
 Output: the metrics (``terranav_jax.metrics.episode_metrics``; JSON keys documented there
 and in the README) on stdout and, with ``--json``, a JSON file with the metrics, the
@@ -241,15 +240,16 @@ def _bcast(mask, x):
 
 
 def build_rollout(env, policy: Policy, num_episodes: int, max_steps: int, keep: int):
-    """jitted (policy_params, episode_keys (N, 2), scenario_params, policy_key) -> dict of
-    per-episode records (N,), qpos trajectories (keep, max_steps + 1, nq) and worlds (keep)."""
+    """jitted (policy_params, episode_keys (N, 2), lanes (N,) int32, scenario_params, policy_key)
+    -> dict of per-episode records (N,), qpos trajectories (keep, max_steps + 1, nq) and worlds
+    (keep). ``lanes``: each episode's centreline lane, -1 where the scenario draws it."""
     import jax
     import jax.numpy as jnp
 
     n, T, K = int(num_episodes), int(max_steps), int(keep)
 
-    def run(pparams, keys, sparams, pkey):
-        states = jax.vmap(env.reset, in_axes=(0, None))(keys, sparams)
+    def run(pparams, keys, lanes, sparams, pkey):
+        states = jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
         world0 = jax.tree.map(lambda x: x[:K], states.info["world"])
         zf = jnp.zeros((n,), jnp.float32)
         zb = jnp.zeros((n,), bool)
@@ -322,27 +322,12 @@ def protocol_keys(env, protocol: str, episodes: int, seed: int):
         return jax.random.split(jax.random.fold_in(base, 1), episodes), None
     if protocol == "fixed_seed":
         return jax.random.split(base, episodes), None
-    # centreline: find, for each lane, keys whose reset starts on it (the env draws the lane)
+    # centreline: episode i drives lane i mod P of terrain i // P (one reset key per terrain;
+    # in centreline mode the terrain does not depend on the lane, see env.terrain)
     lanes = int(env.scenario.start_goal.centreline_points)
-    starts_of = jax.jit(jax.vmap(lambda k: env.reset(k).info["world"].start[1]))
-    need = -(-episodes // lanes)  # keys per lane
-    pool = 32 * lanes * need
-    cand = jax.random.split(jax.random.fold_in(base, 3), pool)
-    y = np.asarray(starts_of(cand))
-    values = np.unique(np.round(y, 3))
-    if len(values) != lanes:
-        raise EvalError(f"--protocol centreline: found {len(values)} distinct start lanes in {pool} resets, "
-                        f"expected start_goal.centreline_points = {lanes}")
-    lane_of = np.searchsorted(values, np.round(y, 3))
-    chosen, lane_ids = [], []
-    for i in range(episodes):
-        lane = i % lanes
-        idx = np.nonzero(lane_of == lane)[0]
-        if len(idx) <= i // lanes:
-            raise EvalError(f"--protocol centreline: not enough resets on lane {lane}; use fewer episodes")
-        chosen.append(int(idx[i // lanes]))
-        lane_ids.append(lane)
-    return cand[np.asarray(chosen)], lane_ids
+    terrains = jax.random.split(jax.random.fold_in(base, 3), -(-episodes // lanes))
+    i = np.arange(episodes)
+    return terrains[i // lanes], (i % lanes).tolist()
 
 
 # ---------------------------------------------------------------- evaluation
@@ -456,7 +441,8 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
     keys, lanes = protocol_keys(env, protocol, episodes, seed)
     fn = _compiled_rollout(env, policy, episodes, T, K)
     pkey = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
-    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, env.params, pkey))
+    lane_arg = np.full(episodes, -1, np.int32) if lanes is None else np.asarray(lanes, np.int32)
+    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, lane_arg, env.params, pkey))
     wall = time.time() - t0
     records = {k: np.asarray(v) for k, v in rec.items()}
     if lanes is not None:

@@ -92,6 +92,8 @@ def test_centreline_protocol_puts_episode_i_on_lane_i(straight):
     np.testing.assert_allclose(start[:, 0], start[0, 0])  # all on one line across the field
     np.testing.assert_allclose(goal[:, 1], start[:, 1], atol=1e-5)  # goal straight ahead
     np.testing.assert_allclose(start[:, 2], 0.0, atol=1e-5)  # facing it
+    for k in ("hf_z", "obstacle_pos", "obstacle_size", "features"):  # on one terrain
+        np.testing.assert_array_equal(res.worlds[k], np.broadcast_to(res.worlds[k][0], res.worlds[k].shape))
     assert res.meta["protocol"] == "centreline" and res.meta["overrides"] == CAP
 
 

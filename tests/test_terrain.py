@@ -1,8 +1,10 @@
 """Terrain generation: determinism, variety, valid and reachable starts and goals."""
 
+import functools
 from collections import deque
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -17,10 +19,16 @@ SPEC = ModelSpec()
 K = 6
 
 
-def _batch(name, seed=0, n=K):
-    sc = load_scenario(name)
-    gen = jax.jit(jax.vmap(lambda k: generate(k, to_params(sc), SPEC, sc.roughness.scales)))
-    return sc, gen(jax.random.split(jax.random.PRNGKey(seed), n))
+@functools.lru_cache(maxsize=None)
+def _generator(scales):
+    """One compile per roughness wavelengths: the scenario's numbers are traced arguments."""
+    return jax.jit(jax.vmap(lambda k, params: generate(k, params, SPEC, scales), in_axes=(0, None)))
+
+
+def _batch(name, seed=0, n=K, overrides=None):
+    sc = load_scenario(name, overrides)
+    gen = _generator(tuple(sc.roughness.scales))
+    return sc, gen(jax.random.split(jax.random.PRNGKey(seed), n), to_params(sc))
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +100,20 @@ def _cell(p):
     return r, c
 
 
+def _reachable(blocked, s, g):
+    seen = np.zeros_like(blocked)
+    queue = deque([s])
+    seen[s] = True
+    while queue:
+        r, c = queue.popleft()
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < blocked.shape[0] and 0 <= cc < blocked.shape[1] and not seen[rr, cc] and not blocked[rr, cc]:
+                seen[rr, cc] = True
+                queue.append((rr, cc))
+    return seen[g]
+
+
 @pytest.mark.parametrize("name", ["rugged_obstacle", "test_d_pits_obstacles", "test_c_pit", "flat_obstacle"])
 def test_start_free_and_goal_reachable(name):
     sc, worlds = _batch(name, seed=11)
@@ -99,17 +121,36 @@ def test_start_free_and_goal_reachable(name):
         blocked = _occupancy(worlds, i, sc)
         s, g = _cell(np.asarray(worlds.start[i])), _cell(np.asarray(worlds.goal[i]))
         assert not blocked[s] and not blocked[g]
-        seen = np.zeros_like(blocked)
-        queue = deque([s])
-        seen[s] = True
-        while queue:
-            r, c = queue.popleft()
-            for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                rr, cc = r + dr, c + dc
-                if 0 <= rr < blocked.shape[0] and 0 <= cc < blocked.shape[1] and not seen[rr, cc] and not blocked[rr, cc]:
-                    seen[rr, cc] = True
-                    queue.append((rr, cc))
-        assert seen[g], f"{name} world {i}: goal not reachable"
+        assert _reachable(blocked, s, g), f"{name} world {i}: goal not reachable"
+
+
+def test_centreline_lanes_share_one_terrain():
+    """Table V's centreline protocol: one reset key, lanes 0..P-1 -> P starts on ONE terrain,
+    every start and goal free and connected; lane -1 draws a lane from the key."""
+    sc = load_scenario("test_d_pits_obstacles", {"start_goal.mode": "centreline", "start_goal.centreline_points": 5})
+    params = to_params(sc)
+    lanes = [jnp.asarray(lane, jnp.int32) for lane in range(5)]
+    gen = _generator(tuple(sc.roughness.scales))
+    same_key = jnp.broadcast_to(jax.random.PRNGKey(3), (K, 2))  # K = the other tests' batch: no new compile
+    per_lane = [gen(same_key, params.replace(lane=lane)) for lane in lanes]
+    worlds = jax.tree.map(lambda *xs: jnp.stack([x[0] for x in xs]), *per_lane)
+    for leaf in jax.tree.leaves((worlds.hf, worlds.obstacles, worlds.features)):
+        leaf = np.asarray(leaf)
+        np.testing.assert_array_equal(leaf, np.broadcast_to(leaf[0], leaf.shape))  # same terrain
+    start, goal = np.asarray(worlds.start), np.asarray(worlds.goal)
+    assert np.all(np.diff(start[:, 1]) > 0.5)  # five distinct lanes, in order
+    np.testing.assert_allclose(start[:, 0], start[0, 0])
+    np.testing.assert_allclose(goal[:, 1], start[:, 1], atol=1e-6)
+    np.testing.assert_allclose(start[:, 2], 0.0, atol=1e-6)
+    assert np.asarray(worlds.features[:, :, :, 5]).sum() > 0  # the terrain has features at all
+    for i in range(5):
+        blocked = _occupancy(worlds, i, sc)
+        s, g = _cell(start[i]), _cell(goal[i])
+        assert not blocked[s] and not blocked[g], f"lane {i}: start or goal inside a feature"
+        assert _reachable(blocked, s, g), f"lane {i}: goal not reachable"
+    ys = np.concatenate([np.asarray(gen(jax.random.split(jax.random.PRNGKey(i), K), params).start[:, 1])
+                         for i in range(4)])
+    assert 3 <= np.unique(ys.round(3)).size <= 5 and np.isin(ys.round(3), start[:, 1].round(3)).all()
 
 
 def test_every_shipped_scenario_loads_and_generates():
@@ -118,5 +159,5 @@ def test_every_shipped_scenario_loads_and_generates():
                      "test_b_boulders_obstacles", "test_c_pit", "test_d_pits_obstacles", "test_e_novel_pits"):
         assert required in names
     for name in names:
-        sc, worlds = _batch(name, n=2)
+        sc, worlds = _batch(name)
         assert np.isfinite(np.asarray(worlds.hf.z)).all(), name

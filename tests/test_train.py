@@ -188,6 +188,31 @@ def test_greedy_evaluation_records(tiny):
     assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
 
 
+def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
+    """select_best: validation evals during training, the best one's parameters become the
+    stage's final checkpoint, and the final (test) evaluation runs on other episodes."""
+    from terranav_jax.train.run import BestParams, validation_key
+
+    _, trainer = tiny
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True)
+    result = run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    stage_dir = tmp_path / "run" / "a"
+    with (stage_dir / "evals.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    val = [r for r in rows if r["split"] == "val"]
+    assert [int(r["iteration"]) for r in val] == [CHUNK, 2 * CHUNK, 3 * CHUNK]  # the last: after the loop
+    assert [r["split"] for r in rows].count("test") == 1
+    score = lambda r: (float(r["success_rate"]), float(r["episode_return_mean"]))  # noqa: E731
+    top = max(score(r) for r in val)
+    first_top = next(int(r["iteration"]) for r in val if score(r) == top)
+    assert result["selected"]["iteration"] == first_top == BestParams(stage_dir).info["iteration"]
+    # the stage's result holds the selected parameters, and they score the best on validation
+    final = ckpt_lib.load_params(stage_dir)
+    assert leaves_equal(final, BestParams(stage_dir).restore(final))
+    again = summarize(evaluate_policy(trainer.env, trainer.net, final, validation_key(cfg, 0), 3))
+    np.testing.assert_allclose((again["success_rate"], again["episode_return_mean"]), top, rtol=1e-5)
+
+
 # ---------------------------------------------------------------- config errors (no compile)
 def test_bad_key_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"batch_sise.*did you mean 'batch_size'"):
@@ -196,6 +221,11 @@ def test_bad_key_is_named(tmp_path):
         build_config({"stages": [{"lerning_rate": 1e-3}]})
     with pytest.raises(ConfigError, match=r"net\.lstm_hiden"):
         load_config(STAGE1, ["net.lstm_hiden=8"])
+
+
+def test_select_best_needs_validation_evaluations():
+    with pytest.raises(ConfigError, match=r"select_best: needs eval_every > 0"):
+        load_config(STAGE1, ["select_best=true", "eval_every=0"])
 
 
 def test_bad_value_is_named():

@@ -295,6 +295,9 @@ class ScenarioParams:
     centreline: jnp.ndarray  # bool
     centreline_points: jnp.ndarray
     max_steps: jnp.ndarray
+    # int32: the centreline lane of a reset (0 .. centreline_points-1), or -1 to draw it from
+    # the reset key. Not in the YAML: the centreline protocol sets it per episode.
+    lane: jnp.ndarray
 
 
 N_SCALES = 3
@@ -329,4 +332,5 @@ def to_params(sc: Scenario) -> ScenarioParams:
         centreline=jnp.asarray(sg.mode == "centreline"),
         centreline_points=jnp.asarray(sg.centreline_points, jnp.int32),
         max_steps=jnp.asarray(sc.max_steps, jnp.int32),
+        lane=jnp.asarray(-1, jnp.int32),
     )

@@ -15,6 +15,9 @@ Features go around the start-goal segment (``placement.mode: corridor``) or anyw
 (``uniform``). A feature whose footprint comes within ``clearance`` of the start or the goal
 is dropped, so no start or goal lies inside an obstacle or pit; with sparse convex features
 this keeps every goal reachable (the tests check it with a search on the occupancy grid).
+In centreline mode (``start_goal.mode: centreline``, Table V) the terrain does not depend on
+the lane: features go around the centreline and keep clear of every lane's start and goal,
+so the same reset key with ``ScenarioParams.lane`` = 0 .. P-1 gives P starts on one terrain.
 """
 
 from __future__ import annotations
@@ -50,8 +53,19 @@ def _count_mask(key, lo, hi, n):
     return jnp.arange(n) < count
 
 
+def _centreline(p: ScenarioParams, spec: ModelSpec):
+    """Centreline protocol geometry: starts on x = x0, goals on x = x1 = -x0, lanes y in [-w, w]."""
+    half_y = spec.half_y - p.margin
+    mid = 0.5 * (p.distance[0] + p.distance[1])
+    return -0.5 * mid, 0.5 * mid, 0.25 * half_y
+
+
 def sample_start_goal(key, p: ScenarioParams, spec: ModelSpec):
-    """Start (x, y, yaw) and goal (x, y), both inside the margin, goal at the sampled distance."""
+    """Start (x, y, yaw) and goal (x, y), both inside the margin, goal at the sampled distance.
+
+    Centreline mode: the start is on lane ``p.lane`` (or a lane drawn from the key when
+    ``p.lane < 0``) of ``p.centreline_points`` parallel lanes, facing the goal straight ahead.
+    """
     k_d, k_phi, k_c, k_h, k_i = jax.random.split(key, 5)
     half = jnp.array([spec.half_x, spec.half_y]) - p.margin
     dist = _uniform(k_d, p.distance)
@@ -61,18 +75,35 @@ def sample_start_goal(key, p: ScenarioParams, spec: ModelSpec):
     centre = jax.random.uniform(k_c, (2,), minval=-room, maxval=room)
     start = centre - 0.5 * dist * u
     goal = centre + 0.5 * dist * u
-    # Centreline protocol: parallel lanes along +x, one per start point, on a fixed terrain.
-    mid = 0.5 * (p.distance[0] + p.distance[1])
-    lane = jax.random.randint(k_i, (), 0, p.centreline_points)
-    width = 0.25 * half[1]
+    x0, x1, width = _centreline(p, spec)
+    drawn = jax.random.randint(k_i, (), 0, p.centreline_points)
+    lane = jnp.where(p.lane >= 0, jnp.clip(p.lane, 0, p.centreline_points - 1), drawn)
     frac = jnp.where(p.centreline_points > 1, lane / jnp.maximum(p.centreline_points - 1, 1), 0.5)
     y = -width + 2 * width * frac
-    start = jnp.where(p.centreline, jnp.array([-0.5 * mid, y]), start)
-    goal = jnp.where(p.centreline, jnp.array([0.5 * mid, y]), goal)
+    start = jnp.where(p.centreline, jnp.array([x0, y]), start)
+    goal = jnp.where(p.centreline, jnp.array([x1, y]), goal)
     bearing = jnp.arctan2(goal[1] - start[1], goal[0] - start[0])
     yaw = bearing + jax.random.uniform(k_h, (), minval=-1.0, maxval=1.0) * p.heading_noise
     yaw = jnp.where(p.centreline, bearing, yaw)
     return jnp.array([start[0], start[1], yaw]), goal
+
+
+def _route(p: ScenarioParams, start, goal, spec: ModelSpec):
+    """Where features go and what they keep clear of: (line_a, line_b) of the corridor, and
+    (2, 2, 2) keep-out segments [start side, goal side] x [end a, end b].
+
+    Random mode: the start-goal segment, and the start and goal points. Centreline mode: the
+    centreline, and the segments through every lane's start and every lane's goal, so that
+    the terrain does not depend on the lane and one reset key gives one terrain for all lanes.
+    """
+    x0, x1, width = _centreline(p, spec)
+    cl = p.centreline
+    line_a = jnp.where(cl, jnp.array([x0, 0.0]), start[:2])
+    line_b = jnp.where(cl, jnp.array([x1, 0.0]), goal)
+    pts = jnp.stack([start[:2], goal])
+    segs = jnp.stack([pts, pts], axis=1)  # degenerate segments: the two points
+    lanes = jnp.array([[[x0, -width], [x0, width]], [[x1, -width], [x1, width]]])
+    return line_a, line_b, jnp.where(cl, lanes, segs)
 
 
 def _place(key, n, p: ScenarioParams, start, goal, spec: ModelSpec):
@@ -88,15 +119,19 @@ def _place(key, n, p: ScenarioParams, start, goal, spec: ModelSpec):
     return jnp.where(p.corridor, corridor, uniform)
 
 
-def _clear_of(centres, reach, points, clearance):
-    """True where the feature footprint (radius `reach`) keeps clear of every point."""
-    d = jnp.linalg.norm(centres[:, None, :] - points[None, :, :], axis=-1)
+def _clear_of(centres, reach, segments, clearance):
+    """True where the feature footprint (radius `reach`) keeps clear of every (a, b) segment."""
+    a, b = segments[:, 0], segments[:, 1]  # (M, 2) each
+    ab = b - a
+    t = jnp.sum((centres[:, None, :] - a[None]) * ab[None], -1) / jnp.maximum(jnp.sum(ab * ab, -1), 1e-12)
+    nearest = a[None] + jnp.clip(t, 0.0, 1.0)[..., None] * ab[None]
+    d = jnp.linalg.norm(centres[:, None, :] - nearest, axis=-1)
     return jnp.all(d > reach[:, None] + clearance, axis=1)
 
 
 def _features(key, p: ScenarioParams, start, goal, spec):
     keys = jax.random.split(key, 4)
-    ends = jnp.stack([start[:2], goal])
+    line_a, line_b, keep_out = _route(p, start, goal, spec)
     rows = []
     for kind in range(4):
         k_n, k_p, k_r, k_h, k_a = jax.random.split(keys[kind], 5)
@@ -107,11 +142,11 @@ def _features(key, p: ScenarioParams, start, goal, spec):
             row = p.hollows[kind - 2]
             aspect = _uniform(k_a, row[7:9], (MAX_FEATURES,))
         active = _count_mask(k_n, row[0], row[1], MAX_FEATURES)
-        xy = _place(k_p, MAX_FEATURES, p, start[:2], goal, spec)
+        xy = _place(k_p, MAX_FEATURES, p, line_a, line_b, spec)
         radius = _uniform(k_r, row[2:4], (MAX_FEATURES,))
         amount = _uniform(k_h, row[4:6], (MAX_FEATURES,))
         reach = radius * jnp.maximum(aspect, 1.0 / aspect)
-        active = active & _clear_of(xy, reach, ends, p.clearance)
+        active = active & _clear_of(xy, reach, keep_out, p.clearance)
         rows.append(jnp.concatenate([xy, radius[:, None], amount[:, None], aspect[:, None],
                                      active[:, None].astype(jnp.float32)], axis=1))
     return jnp.stack(rows)
@@ -214,9 +249,10 @@ def _obstacles(key, p: ScenarioParams, hf: HeightField, start, goal, spec: Model
     u_h = jax.random.uniform(k_h, (n,))
     radius = row[:, 2] + u_r * (row[:, 3] - row[:, 2])
     height = row[:, 4] + u_h * (row[:, 5] - row[:, 4])
-    xy = _place(k_p, n, p, start[:2], goal, spec)
+    line_a, line_b, keep_out = _route(p, start, goal, spec)
+    xy = _place(k_p, n, p, line_a, line_b, spec)
     reach = jnp.where(kinds == BOX, radius * jnp.sqrt(2.0), radius)
-    active = (is_pillar | is_tree | is_box) & _clear_of(xy, reach, jnp.stack([start[:2], goal]), p.clearance)
+    active = (is_pillar | is_tree | is_box) & _clear_of(xy, reach, keep_out, p.clearance)
     ground = jax.vmap(lambda q: height_at(hf, q[0], q[1]))(xy)
     z = ground + 0.5 * height - 0.05  # sink 5 cm so no gap shows on a slope
     pos = jnp.concatenate([xy, z[:, None]], axis=1)

@@ -521,7 +521,7 @@ def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: b
               "falling at the end) has not converged.",
               "- **Protocols** (`python -m terranav_jax.evaluate --protocol`): `random` (independent random "
               "worlds and starts), `fixed_seed` (the same seeded episodes for every network), `centreline` "
-              "(starts on the scenario's centreline lanes, episode i on lane i mod 10). Table VII uses "
+              "(10 starts on parallel centreline lanes of one terrain, episode i on lane i mod 10). Table VII uses "
               "`fixed_seed`, so all algorithms meet the same worlds.",
               ""]
     report = out_dir / "REPORT.md"

@@ -86,6 +86,8 @@ class StageCheckpointer:
             state=ocp.args.StandardSave(flatten(host)),
             meta=ocp.args.JsonSave(meta),
         )
+        if int(step) in self.manager.all_steps():  # select_best rewrites a stage's last step
+            self.manager.delete(int(step))
         self.manager.save(int(step), args=args, force=True)
         self.manager.wait_until_finished()
 

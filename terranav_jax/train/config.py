@@ -92,6 +92,12 @@ class StageConfig:
     # evaluation (greedy) and checkpoints
     eval_episodes: int = 100  # at the end of the stage; 0 = none
     eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
+    # With eval_every: the evaluations during training run on VALIDATION episodes (their own
+    # key), and select_best makes the parameters of the best one (success rate, then mean
+    # return) the stage's result: the final checkpoint (what later stages load) and the final
+    # evaluation, which runs on the separate test episodes. DQN's greedy success oscillates
+    # from chunk to chunk; this keeps the peak instead of wherever the last chunk landed.
+    select_best: bool = False
     checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
     success_bar: float = 0.0  # the bar for this stage, reported against the eval
 
@@ -482,6 +488,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
             _positive(f"{p}.{key}", getattr(st, key), allow_zero=True)
         if st.resets_per_step > st.num_envs:
             raise ConfigError(f"{p}.resets_per_step: at most num_envs ({st.num_envs}), got {st.resets_per_step}")
+        if st.select_best and not (st.eval_every and st.eval_episodes):
+            raise ConfigError(f"{p}.select_best: needs eval_every > 0 and eval_episodes > 0 (the validation "
+                              f"evaluations it selects from), got eval_every={st.eval_every}, "
+                              f"eval_episodes={st.eval_episodes}")
         for key in ("iterations", "eval_every", "checkpoint_every"):
             if getattr(st, key) % st.chunk_iterations:
                 raise ConfigError(f"{p}.{key}: must be a multiple of chunk_iterations ({st.chunk_iterations}), "

@@ -6,7 +6,8 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
   summary.json                per stage: wall time, env steps, env-steps/s, greedy eval
   <stage>/episodes.csv        one row per finished training episode
   <stage>/iterations.csv      one row per iteration (vectorised env step)
-  <stage>/evals.csv           one row per greedy evaluation
+  <stage>/evals.csv           one row per greedy evaluation (split: val during training, test at the end)
+  <stage>/best/               select_best: the best validation parameters so far (orbax) + best.json
   <stage>/eval_final.json     the final greedy evaluation (summary + per-episode records)
   <stage>/done.json           written when the stage is complete (resume skips it)
   <stage>/tb/                 TensorBoard events (tensorboardX), step = iteration
@@ -165,7 +166,7 @@ class StageLogger:
         self.iterations = CsvLog(stage_dir / "iterations.csv",
                                  ["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", *ITER_KEYS],
                                  keep)
-        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "success_rate", "collision_rate",
+        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "split", "success_rate", "collision_rate",
                                                         "overturn_rate", "timeout_rate", "out_of_bounds_rate",
                                                         "episode_return_mean", "episode_length_mean", "speed_mean_mean"],
                             keep)
@@ -210,13 +211,13 @@ class StageLogger:
         if self.tb is not None:
             self.tb.flush()
 
-    def evaluation(self, iteration: int, summary: dict):
-        row = {"iteration": iteration, "env_steps": iteration * self.stage.num_envs,
+    def evaluation(self, iteration: int, summary: dict, split: str = "test"):
+        row = {"iteration": iteration, "env_steps": iteration * self.stage.num_envs, "split": split,
                "success_rate": summary["success_rate"], **summary}
         self.evals.write([{k: _fmt(v) for k, v in row.items()}])
         if self.tb is not None:
             for k in ("success_rate", "collision_rate", "overturn_rate", "episode_return_mean"):
-                self.tb.add_scalar(f"eval/{k}", summary[k], iteration)
+                self.tb.add_scalar(f"eval_{split}/{k}", summary[k], iteration)
             self.tb.flush()
 
     @property
@@ -272,7 +273,62 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
 
 
 def eval_key(cfg: RunConfig, index: int):
+    """The test episodes of a stage's final evaluation."""
     return jax.random.fold_in(stage_key(cfg, index), 10_000)
+
+
+def validation_key(cfg: RunConfig, index: int):
+    """The validation episodes of the evaluations during training (other worlds than the test's)."""
+    return jax.random.fold_in(stage_key(cfg, index), 20_000)
+
+
+class BestParams:
+    """select_best: the best validation parameters of a stage, kept atomically in <stage>/best/.
+
+    `best.json` ({iteration, success_rate, episode_return_mean}) is written after the orbax
+    save completes, so a half-written save is never taken for the best (resume reads both).
+    """
+
+    def __init__(self, stage_dir: Path):
+        self.dir = stage_dir / "best"
+        self.info_path = stage_dir / "best.json"
+        self.info = json.loads(self.info_path.read_text()) if self.info_path.exists() else None
+
+    @staticmethod
+    def score(summary: dict) -> tuple[float, float]:
+        return float(summary["success_rate"]), float(summary["episode_return_mean"])
+
+    def offer(self, iteration: int, summary: dict, params) -> bool:
+        """Keeps `params` when they beat the best so far; True when they did."""
+        if self.info is not None and self.score(summary) <= (self.info["success_rate"], self.info["episode_return_mean"]):
+            return False
+        import orbax.checkpoint as ocp
+
+        tmp = self.dir.with_name("best.tmp")
+        if tmp.exists():
+            import shutil
+
+            shutil.rmtree(tmp)
+        with ocp.StandardCheckpointer() as saver:
+            saver.save(tmp.resolve(), jax.device_get(params))
+        if self.dir.exists():
+            import shutil
+
+            shutil.rmtree(self.dir)
+        tmp.rename(self.dir)
+        self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
+                     "episode_return_mean": float(summary["episode_return_mean"])}
+        tmp_info = self.info_path.with_suffix(".tmp")
+        tmp_info.write_text(json.dumps(self.info))
+        os.replace(tmp_info, self.info_path)
+        return True
+
+    def restore(self, like):
+        import orbax.checkpoint as ocp
+
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
+        with ocp.StandardCheckpointer() as loader:
+            return loader.restore(self.dir.resolve(), abstract)
 
 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
@@ -294,9 +350,11 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         ckpt.save(it, state, {"iteration": it, "env_steps": it * n_envs, "stage": stage.name,
                               "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s})
 
-    def evaluate(num):
-        recs = evaluate_policy(trainer.env, trainer.net, state.params, eval_key(cfg, index), num)
+    def evaluate(num, key):
+        recs = evaluate_policy(trainer.env, trainer.net, state.params, key, num)
         return recs, summarize(recs)
+
+    best = BestParams(stage_dir) if stage.select_best else None
 
     if stage.eval_episodes:  # compile the greedy evaluation in a thread while training runs
         evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.params, eval_key(cfg, index))
@@ -334,11 +392,15 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                       f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
             if stage.eval_every and iteration % stage.eval_every == 0 and iteration < stage.iterations \
                     and stage.eval_episodes:
-                _, summary = evaluate(stage.eval_episodes)
-                logger.evaluation(iteration, summary)
+                _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
+                logger.evaluation(iteration, summary, split="val")
+                kept = best is not None and best.offer(iteration, summary, state.params)
+                msg = (f"[{stage.name}] iteration {iteration}: greedy validation success {summary['success_rate']:.2f} "
+                       f"over {summary['episodes']} episodes" + (" (best so far: kept)" if kept else ""))
                 if bar is not None:
-                    bar.write(f"[{stage.name}] iteration {iteration}: greedy success {summary['success_rate']:.2f} "
-                              f"over {summary['episodes']} episodes")
+                    bar.write(msg)
+                else:
+                    print(msg, file=sys.stderr, flush=True)
             if stop.requested:
                 save(iteration)
                 interrupted = True
@@ -353,6 +415,18 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         print(f"[train] saved {stage.name} at iteration {iteration}; continue with --resume {run_dir}",
               file=sys.stderr, flush=True)
         return {"stage": stage.name, "interrupted": True, "iteration": iteration}
+    selected = None
+    if best is not None:  # the last parameters compete too, on the same validation episodes
+        _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
+        logger.evaluation(iteration, summary, split="val")
+        best.offer(iteration, summary, state.params)
+        selected = dict(best.info)
+        if selected["iteration"] != iteration:
+            chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.params)))
+            state = state.replace(params=chosen, target_params=chosen)
+            save(iteration)  # the stage's result (what later stages load) holds the selected parameters
+        print(f"[{stage.name}] select_best: parameters of iteration {selected['iteration']} "
+              f"(validation success {selected['success_rate']:.2f})", file=sys.stderr, flush=True)
     if ckpt.latest_step() != iteration:
         save(iteration)
     result = {
@@ -365,10 +439,12 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         "env_steps_per_s": (iteration * n_envs) / max(train_before + trained_s, 1e-9),
         "steady_env_steps_per_s": steady["steps"] / steady["s"] if steady["s"] else None,
     }
+    if selected is not None:
+        result["selected"] = selected
     if stage.eval_episodes:
         t_eval = time.time()
-        recs, summary = evaluate(stage.eval_episodes)
-        logger.evaluation(iteration, summary)
+        recs, summary = evaluate(stage.eval_episodes, eval_key(cfg, index))
+        logger.evaluation(iteration, summary, split="test")
         result["eval"] = summary
         result["eval_s"] = time.time() - t_eval
         result["success_bar"] = stage.success_bar
