@@ -20,8 +20,9 @@ defaults:
   eval_episodes: 100
   # Model selection (our choice): a greedy evaluation on 100 VALIDATION episodes every 500
   # iterations, and the best one's parameters become the stage's result (the checkpoint the
-  # next stages load). The final evaluation runs on separate test episodes. Why: greedy
-  # success oscillates under DQN (e.g. stage 2 at 0.90 after 96k steps, 0.74 after 128k).
+  # next stages load). The final evaluation runs on separate test episodes. Why: success
+  # oscillates under DQN (an earlier stage 2: 0.90 of training episodes over 96k-112k env
+  # steps, 0.74 over 112k-128k).
   eval_every: 500
   select_best: true
   checkpoint_every: 500

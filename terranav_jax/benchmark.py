@@ -195,15 +195,30 @@ def train_stage_config(kind: str, num_envs: int, iterations: int, chunks: int = 
     return cfg, cfg.stages[0]
 
 
+def file_stage_config(path):
+    """(RunConfig, StageConfig) of the first stage of a run config file, exactly as written."""
+    from terranav_jax.train.config import load_config
+
+    cfg = load_config(path, check_sources=False)
+    return cfg, cfg.stages[0]
+
+
 def time_training(kind: str = "pose", num_envs: int = 32, iterations: int = 20, chunks: int = 2,
-                  devices="auto", buffer_size: int | None = None, seed: int = 0) -> dict:
-    """Iterations/s and env-steps/s of the jitted training chunk (env step + replay + updates)."""
+                  devices="auto", buffer_size: int | None = None, seed: int = 0, config=None) -> dict:
+    """Iterations/s and env-steps/s of the jitted training chunk (env step + replay + updates).
+
+    `config`: a run config file whose first stage is timed as written (its num_envs and
+    chunk_iterations replace `num_envs` / `iterations`); `kind` then only labels the row."""
     import chex
 
     from terranav_jax.train.config import net_config
     from terranav_jax.train.dqn import make_train
 
-    cfg, stage = train_stage_config(kind, num_envs, iterations, chunks, buffer_size)
+    if config is not None:
+        cfg, stage = file_stage_config(config)
+        num_envs, iterations = stage.num_envs, stage.chunk_iterations
+    else:
+        cfg, stage = train_stage_config(kind, num_envs, iterations, chunks, buffer_size)
     devs = _devices_for(num_envs, devices)
     reset_peak_rss()
     chex.clear_trace_counter()  # the chunk asserts one trace per trainer; a process may time several
@@ -318,6 +333,9 @@ def main(argv=None) -> int:
     ap.add_argument("--train-iterations", type=int, default=20, help="iterations per chunk")
     ap.add_argument("--train-chunks", type=int, default=2, help="timed chunks (after one warm-up chunk)")
     ap.add_argument("--train-buffer", type=int, default=None, help="replay buffer size (default: the config's)")
+    ap.add_argument("--train-config", default=None,
+                    help="time the first stage of this run config as written (its num_envs, chunk_iterations, "
+                         "buffer and learner) instead of the shipped stages; --train-chunks still applies")
     args = ap.parse_args(argv)
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -337,6 +355,15 @@ def main(argv=None) -> int:
             or args.train_chunks < 1:
         ap.error(f"--modes must be from {MODES}, --train-stages from {sorted(TRAIN_STAGES)}, sizes, "
                  f"steps, iterations and chunks positive (got {bad or args.sizes})")
+    train_file = None
+    if args.train_config is not None:
+        from terranav_jax.train.config import ConfigError
+
+        try:
+            _, train_file = file_stage_config(args.train_config)
+        except (ConfigError, OSError) as e:
+            ap.error(f"--train-config: {e}")
+        stages, train_envs = [train_file.name], [train_file.num_envs]
     if isinstance(devices, int):
         odd = [n for n in sizes + (train_envs if args.train else []) if n % devices]
         if odd:
@@ -362,7 +389,8 @@ def main(argv=None) -> int:
     if args.train:
         for kind in stages:
             for n in train_envs:
-                r = time_training(kind, n, args.train_iterations, args.train_chunks, devices, args.train_buffer)
+                r = time_training(kind, n, args.train_iterations, args.train_chunks, devices, args.train_buffer,
+                                  config=args.train_config)
                 out["training"].append(r)
                 print(f"  train {kind:5s} N={n:5d} on {r['devices']} device(s)  {r['iterations_per_s']:8.2f} it/s  "
                       f"{r['env_steps_per_s']:9.0f} env-steps/s  compile {r['compile_s']:6.1f}s", flush=True)

@@ -6,8 +6,22 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import jax  # noqa: E402
+import pytest  # noqa: E402
 
 CACHE = Path(__file__).resolve().parents[1] / ".cache" / "jax"
 CACHE.mkdir(parents=True, exist_ok=True)
 jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+@pytest.fixture(scope="session")
+def tiny_trainer(tmp_path_factory):
+    """(RunConfig, Trainer) of tests/tiny.py: one compiled training chunk for the whole session."""
+    from tiny import tiny_config
+
+    from terranav_jax.train.config import net_config
+    from terranav_jax.train.dqn import make_train
+
+    cfg = tiny_config(tmp_path_factory.mktemp("tiny_runs"))
+    stage = cfg.stages[0]
+    return cfg, make_train(stage, net_config(cfg, stage))

@@ -1,5 +1,6 @@
 """The throughput benchmark at a tiny size: env stepping (physics, N=2, 2 steps), native
-MuJoCo, the training-loop timing (pose stage, N=2) and the JSON / markdown it writes."""
+MuJoCo, the training-loop timing (the suite's tiny stage, tests/tiny.py, via --train-config)
+and the JSON / markdown it writes."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import json
 
 import numpy as np
 import pytest
+import yaml
+from tiny import CHUNK, tiny_data
 
 from terranav_jax import benchmark as bench
 
@@ -14,10 +17,10 @@ from terranav_jax import benchmark as bench
 @pytest.fixture(scope="module")
 def ran(tmp_path_factory):
     d = tmp_path_factory.mktemp("bench")
-    js, md = d / "bench.json", d / "bench.md"
-    rc = bench.main(["--sizes", "2", "--modes", "physics", "--steps", "2", "--train", "--train-stages", "pose",
-                     "--train-envs", "2", "--train-iterations", "2", "--train-chunks", "1", "--train-buffer", "64",
-                     "--json", str(js), "--markdown", str(md)])
+    js, md, cfg = d / "bench.json", d / "bench.md", d / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_data(d)))  # the suite's tiny stage: its chunk is compiled once
+    rc = bench.main(["--sizes", "2", "--modes", "physics", "--steps", "2", "--train", "--train-config", str(cfg),
+                     "--train-chunks", "1", "--json", str(js), "--markdown", str(md)])
     assert rc == 0
     return json.loads(js.read_text()), md.read_text()
 
@@ -41,8 +44,8 @@ def test_env_stepping_rows(ran):
 def test_training_rows(ran):
     out, _ = ran
     (t,) = out["training"]
-    assert (t["stage"], t["n"], t["devices"], t["iterations"], t["modalities"]) == ("pose", 2, 1, 2, ["pose"])
-    assert t["grad_steps"] == 2  # learning runs in the timed chunk
+    assert (t["stage"], t["n"], t["devices"], t["iterations"], t["modalities"]) == ("a", 4, 1, CHUNK, ["pose"])
+    assert t["grad_steps"] == CHUNK  # learning runs in every iteration of the timed chunk
     assert positive(t["iterations_per_s"], t["env_steps_per_s"], t["compile_s"], t["init_s"], t["peak_rss_mib"])
     np.testing.assert_allclose(t["env_steps_per_s"], 2 * t["iterations_per_s"])
 
@@ -55,14 +58,14 @@ def test_markdown_tables(ran):
     rows = [ln for ln in lines if ln.startswith("| physics | 2 | 1 |")]
     assert len(rows) == 1 and rows[0].count("|") == 9
     assert any(ln.startswith("| native MuJoCo (") for ln in lines)
-    assert any(ln.startswith("| pose (flat_open) | pose | 2 | 1 | 1024 |") for ln in lines)
+    assert any(ln.startswith("| a (flat_open) | pose | 4 | 1 | 16 |") for ln in lines)
     header = [ln for ln in lines if ln.startswith("| stage |")]
     assert len(header) == 1 and "iterations/s" in header[0] and "compile (s)" in header[0]
 
 
 def test_bad_arguments_are_refused():
     for argv in (["--modes", "sonar"], ["--sizes", "two"], ["--devices", "0"], ["--devices", "64"],
-                 ["--train-stages", "legs"]):
+                 ["--train-stages", "legs"], ["--train-config", "no/such/config.yaml"]):
         with pytest.raises(SystemExit) as e:
             bench.main(argv)
         assert e.value.code == 2, argv

@@ -1,9 +1,11 @@
 """Data-parallel training over several devices (terranav_jax.train.sharding).
 
-The pytest process has initialised JAX with one CPU device, so the multi-device checks run
-in a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=2 (two host devices,
-the same code path a multi-GPU machine takes). It trains a tiny pose-only stage for two
-chunks sharded over 2 devices and unsharded on 1 device and compares everything.
+The pytest process has initialised JAX with one CPU device, so the sharded run happens in a
+subprocess with XLA_FLAGS=--xla_force_host_platform_device_count=2 (two host devices, the
+same code path a multi-GPU machine takes). It trains the suite's tiny stage (tests/tiny.py)
+for two chunks sharded over 2 devices and writes its state and metrics to a file; the test
+compares them with the same two chunks on one device in this process (the session's shared
+tiny trainer, so the one-device program is compiled once for the whole suite).
 """
 
 from __future__ import annotations
@@ -15,36 +17,32 @@ import sys
 import textwrap
 from pathlib import Path
 
+import jax
+import numpy as np
 import pytest
+from tiny import CHUNK, tiny_data
+
+from terranav_jax.train import checkpoint as ckpt_lib
 
 REPO = Path(__file__).resolve().parents[1]
 
 SCRIPT = textwrap.dedent(
     r'''
     import json, sys, warnings
-    import chex
     import jax
     import numpy as np
 
-    jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+    cache, config_json, out_npz = sys.argv[1:4]
+    jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     assert len(jax.devices()) == 2, jax.devices()
 
+    from terranav_jax.train import checkpoint as ckpt_lib
     from terranav_jax.train import sharding
     from terranav_jax.train.config import build_config, net_config, validate
     from terranav_jax.train.dqn import make_train
 
-    CHUNK = 6
-    cfg = build_config({
-        "name": "tiny", "out_dir": "/tmp/unused",
-        "net": {"pose_hidden": [8, 16], "lstm_hidden": 16, "head_hidden": 16},
-        "defaults": {"scenario": "flat_open", "scenario_overrides": {"max_steps": 12},
-                     "modalities": ["pose"], "reward": "R1", "num_envs": 4, "resets_per_step": 1,
-                     "chunk_iterations": CHUNK, "iterations": 2 * CHUNK, "batch_size": 16,
-                     "learning_starts": 8, "buffer_size": 4 * 64, "target_period": 4,
-                     "eval_episodes": 0, "checkpoint_every": CHUNK},
-        "stages": [{"name": "a"}],
-    })
+    cfg = build_config(json.loads(config_json))
     validate(cfg)
     stage = cfg.stages[0]
     net_cfg = net_config(cfg, stage)
@@ -62,66 +60,29 @@ SCRIPT = textwrap.dedent(
         out["auto_odd_warned"] = any("not divisible" in str(x.message) for x in w)
     out["auto_even"] = len(sharding.resolve_devices(4, "auto") or [])
 
-    def run(devices):
-        chex.clear_trace_counter()  # chunk asserts one trace per trainer; this makes two
-        trainer = make_train(stage, net_cfg, devices=devices)
-        state = trainer.init_state(jax.random.PRNGKey(0))
-        ms = []
-        for _ in range(2):
-            state, m = trainer.chunk(state)
-            ms.append(jax.device_get(m))
-        return trainer, state, {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
-
-    t1, s1, m1 = run(None)
-    t2, s2, m2 = run("auto")
-    out["mesh_devices"] = int(t2.mesh.devices.size)
-    out["unsharded_mesh"] = t1.mesh is None
-    qpos = s2.env.data.qpos
+    trainer = make_train(stage, net_cfg, devices="auto")
+    state = trainer.init_state(jax.random.PRNGKey(0))
+    ms = []
+    for _ in range(2):
+        state, m = trainer.chunk(state)
+        ms.append(jax.device_get(m))
+    metrics = {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
+    out["mesh_devices"] = int(trainer.mesh.devices.size)
+    qpos = state.env.data.qpos
     out["env_spec"] = list(qpos.sharding.spec)
     out["env_devices"] = sharding.device_count(qpos)
     out["env_shard_shapes"] = sorted(tuple(s.data.shape) for s in qpos.addressable_shards)
-    out["buffer_spec"] = list(s2.buffer.action.sharding.spec)
-    out["buffer_shard_shapes"] = sorted(tuple(s.data.shape) for s in s2.buffer.action.addressable_shards)
-    out["params_replicated"] = all(x.sharding.is_fully_replicated for x in jax.tree.leaves(s2.params))
-    out["iteration"] = [int(s1.iteration), int(s2.iteration)]
-    out["grad_steps"] = [int(s1.grad_steps), int(s2.grad_steps)]
-
-    h1, h2 = jax.device_get(s1), jax.device_get(s2)
-    mism, diff = [], {}
-    # learner state: tight. The env: its observable state (float reassociation in the MJX
-    # solver makes internals such as constraint forces differ more, and drift is chaotic).
-    env_view = lambda h: {"obs": h.env.obs, "qpos": h.env.data.qpos, "qvel": h.env.data.qvel,
-                          "reward": h.env.reward, "done": h.env.done, "step": h.env.info["step"]}
-    groups = {k: (getattr(h1, k), getattr(h2, k), 1e-4, 1e-5) for k in ("params", "target_params", "opt_state")}
-    groups["env"] = (env_view(h1), env_view(h2), 1e-3, 1e-3)
-    groups["buffer"] = (h1.buffer, h2.buffer, 1e-3, 1e-3)
-    for name, (ta, tb, rtol, atol) in groups.items():
-        la, lb = jax.tree.leaves(ta), jax.tree.leaves(tb)
-        assert len(la) == len(lb)
-        for i, (a, b) in enumerate(zip(la, lb)):
-            a, b = np.asarray(a), np.asarray(b)
-            if a.dtype.kind in "biu" or a.dtype == bool:
-                ok = np.array_equal(a, b)
-            else:
-                ok = np.allclose(a, b, rtol=rtol, atol=atol, equal_nan=True)
-            if not ok:
-                mism.append(f"{name}[{i}] {a.shape}")
-            if a.dtype.kind == "f":
-                diff[name] = max(diff.get(name, 0.0), float(np.nanmax(np.abs(a - b), initial=0.0)))
-    for k in m1:
-        a, b = np.asarray(m1[k]), np.asarray(m2[k])
-        ok = np.array_equal(a, b) if a.dtype == bool else np.allclose(a, b, rtol=1e-4, atol=1e-5, equal_nan=True)
-        if not ok:
-            mism.append(f"metrics.{k}")
-    out["mismatches"], out["max_abs_diff"] = mism, diff
-    out["loss"] = [np.nan_to_num(m1["loss"], nan=-1).tolist(), np.nan_to_num(m2["loss"], nan=-1).tolist()]
-    out["finite_losses"] = int(np.isfinite(m2["loss"]).sum())
-    out["episodes"] = int(m2["episode_done"].sum())
+    out["buffer_spec"] = list(state.buffer.action.sharding.spec)
+    out["buffer_shard_shapes"] = sorted(tuple(s.data.shape) for s in state.buffer.action.addressable_shards)
+    out["params_replicated"] = all(x.sharding.is_fully_replicated for x in jax.tree.leaves(state.params))
+    host = jax.device_get(state)
+    np.savez(out_npz, **{"state/" + k: np.asarray(v) for k, v in ckpt_lib.flatten(host).items()},
+             **{"metrics/" + k: v for k, v in metrics.items()})
 
     # a restored (host) state goes back onto the mesh through trainer.shard
-    back = t2.shard(h2)
+    back = trainer.shard(host)
     out["reshard_spec"] = list(back.env.data.qpos.sharding.spec)
-    back, _ = t2.chunk(back)
+    back, _ = trainer.chunk(back)
     out["after_reshard_iteration"] = int(back.iteration)
     print("RESULT " + json.dumps(out))
     '''
@@ -129,41 +90,91 @@ SCRIPT = textwrap.dedent(
 
 
 @pytest.fixture(scope="module")
-def result():
+def result(tmp_path_factory):
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env["JAX_PLATFORMS"] = "cpu"
     env.setdefault("MUJOCO_GL", "egl")
     cache = REPO / ".cache" / "jax"
     cache.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(cache)], cwd=REPO, env=env,
+    d = tmp_path_factory.mktemp("sharded")
+    npz = d / "sharded.npz"
+    config = json.dumps(tiny_data(d))
+    proc = subprocess.run([sys.executable, "-c", SCRIPT, str(cache), config, str(npz)], cwd=REPO, env=env,
                           capture_output=True, text=True, timeout=900)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     assert proc.returncode == 0 and lines, f"subprocess failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
-    return json.loads(lines[-1][len("RESULT "):])
+    with np.load(npz) as z:
+        arrays = {k: z[k] for k in z.files}
+    return json.loads(lines[-1][len("RESULT "):]), arrays
+
+
+@pytest.fixture(scope="module")
+def one_device(tiny_trainer):
+    """The same two chunks, unsharded, in this (one-device) process."""
+    _, trainer = tiny_trainer
+    assert trainer.mesh is None
+    state = trainer.init_state(jax.random.PRNGKey(0))
+    ms = []
+    for _ in range(2):
+        state, m = trainer.chunk(state)
+        ms.append(jax.device_get(m))
+    return jax.device_get(state), {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
 
 
 def test_num_envs_must_divide_over_devices(result):
-    assert result["odd_error"] and "not divisible" in result["odd_error"]
-    assert result["auto_odd"] is None and result["auto_odd_warned"]  # auto: falls back to one device
-    assert result["auto_even"] == 2
+    out, _ = result
+    assert out["odd_error"] and "not divisible" in out["odd_error"]
+    assert out["auto_odd"] is None and out["auto_odd_warned"]  # auto: falls back to one device
+    assert out["auto_even"] == 2
 
 
 def test_state_is_sharded_over_two_devices(result):
-    assert result["unsharded_mesh"] and result["mesh_devices"] == 2
-    assert result["env_spec"] == ["data"] and result["env_devices"] == 2
-    nq = result["env_shard_shapes"][0][1]
-    assert result["env_shard_shapes"] == [[2, nq], [2, nq]]  # 4 envs -> 2 per device
-    assert result["buffer_spec"] == [None, "data"]  # replay rows are (T, N)
-    rows = result["buffer_shard_shapes"][0][0]
-    assert result["buffer_shard_shapes"] == [[rows, 2], [rows, 2]]
-    assert result["params_replicated"]
-    assert result["reshard_spec"] == ["data"] and result["after_reshard_iteration"] == 18
+    out, _ = result
+    assert out["mesh_devices"] == 2
+    assert out["env_spec"] == ["data"] and out["env_devices"] == 2
+    nq = out["env_shard_shapes"][0][1]
+    assert out["env_shard_shapes"] == [[2, nq], [2, nq]]  # 4 envs -> 2 per device
+    assert out["buffer_spec"] == [None, "data"]  # replay rows are (T, N)
+    rows = out["buffer_shard_shapes"][0][0]
+    assert out["buffer_shard_shapes"] == [[rows, 2], [rows, 2]]
+    assert out["params_replicated"]
+    assert out["reshard_spec"] == ["data"] and out["after_reshard_iteration"] == 3 * CHUNK
 
 
-def test_sharded_training_matches_one_device(result):
-    assert result["iteration"] == [12, 12]
-    assert result["grad_steps"][0] == result["grad_steps"][1] > 0
-    assert result["finite_losses"] > 0  # it learned
-    assert result["mismatches"] == [], result["mismatches"]
-    assert result["loss"][0] == pytest.approx(result["loss"][1], rel=1e-4, abs=1e-5)
+def _close(a, b, rtol, atol) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind in "biu" or a.dtype == bool:
+        return np.array_equal(a, b)
+    return np.allclose(a, b, rtol=rtol, atol=atol, equal_nan=True)
+
+
+def test_sharded_training_matches_one_device(result, one_device):
+    _, arrays = result
+    ref_state, ref_metrics = one_device
+    ref = ckpt_lib.flatten(ref_state)
+    sharded = {k[len("state/"):]: v for k, v in arrays.items() if k.startswith("state/")}
+    assert sorted(sharded) == sorted(ref)
+    assert int(sharded["iteration"]) == int(ref["iteration"]) == 2 * CHUNK
+    assert int(sharded["grad_steps"]) == int(ref["grad_steps"]) > 0
+    # learner state: tight. The env: its observable state (float reassociation in the MJX
+    # solver makes internals such as constraint forces differ more, and drift is chaotic).
+    env_view = ("env.obs", "env.data.qpos", "env.data.qvel", "env.reward", "env.done", "env.info.step")
+    mism = []
+    for name, a in ref.items():
+        if name.startswith(("params", "target_params", "opt_state")):
+            tol = (1e-4, 1e-5)
+        elif name.startswith("buffer") or name.startswith(env_view):
+            tol = (1e-3, 1e-3)
+        else:
+            continue
+        if not _close(a, sharded[name], *tol):
+            mism.append(name)
+    sharded_metrics = {k[len("metrics/"):]: v for k, v in arrays.items() if k.startswith("metrics/")}
+    assert sorted(sharded_metrics) == sorted(ref_metrics)
+    mism += [f"metrics.{k}" for k in ref_metrics if not _close(ref_metrics[k], sharded_metrics[k], 1e-4, 1e-5)]
+    assert mism == [], mism
+    loss = sharded_metrics["loss"]
+    assert np.isfinite(loss).sum() > 0  # it learned
+    np.testing.assert_allclose(np.nan_to_num(loss, nan=-1), np.nan_to_num(ref_metrics["loss"], nan=-1),
+                               rtol=1e-4, atol=1e-5)

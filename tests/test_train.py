@@ -17,52 +17,19 @@ import numpy as np
 import pytest
 
 from terranav_jax.train import checkpoint as ckpt_lib
-from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config, net_config, validate
+from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config, net_config
 from terranav_jax.train.dqn import make_train
 from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy, summarize
 from terranav_jax.train.run import StopFlag, enable_compilation_cache, initial_params, run_stage, stage_key
 
-CHUNK = 6
+from tiny import CHUNK, tiny_config
+
 STAGE1 = CONFIG_DIR / "stage1_pose.yaml"  # pose only: needs no sensors
-TINY = {
-    "name": "tiny",
-    "net": {"pose_hidden": [8, 16], "lstm_hidden": 16, "head_hidden": 16},
-    "defaults": {
-        "scenario": "flat_open",
-        "scenario_overrides": {"max_steps": 12},  # short episodes: resets and episode logs happen
-        "modalities": ["pose"],
-        "reward": "R1",
-        "num_envs": 4,
-        "resets_per_step": 1,  # so that some envs wait for a reset slot (valid = False rows)
-        "chunk_iterations": CHUNK,
-        "iterations": 2 * CHUNK,
-        "batch_size": 16,
-        "learning_starts": 8,
-        "buffer_size": 4 * 64,
-        "target_period": 4,
-        "eval_episodes": 0,
-        "checkpoint_every": CHUNK,
-    },
-}
-
-
-def tiny_config(out_dir, **stage_changes):
-    data = json.loads(json.dumps(TINY))
-    data["out_dir"] = str(out_dir)
-    data["stages"] = stage_changes.pop("stages", [{"name": "a"}])
-    data["defaults"].update(stage_changes)
-    cfg = build_config(data)
-    validate(cfg)
-    return cfg
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    if not jax.config.jax_compilation_cache_dir:
-        enable_compilation_cache()
-    cfg = tiny_config(tmp_path_factory.mktemp("runs"))
-    stage = cfg.stages[0]
-    return cfg, make_train(stage, net_config(cfg, stage))
+def tiny(tiny_trainer):
+    return tiny_trainer
 
 
 def leaves_equal(a, b):
@@ -243,13 +210,10 @@ def test_bad_value_is_named():
 
 def test_missing_checkpoint_is_named(tmp_path):
     missing = tmp_path / "nothing_here"
-    data = json.loads(json.dumps(TINY))
-    data["stages"] = [{"name": "b", "load": {"pose": str(missing)}, "freeze": ["pose"]}]
     with pytest.raises(ConfigError, match=r"load\.pose: no checkpoint at"):
-        validate(build_config(data))
-    data["stages"] = [{"name": "b", "freeze": ["pose"]}]
+        tiny_config(tmp_path, stages=[{"name": "b", "load": {"pose": str(missing)}, "freeze": ["pose"]}])
     with pytest.raises(ConfigError, match=r"freeze: module 'pose' is frozen but not loaded"):
-        validate(build_config(data))
+        tiny_config(tmp_path, stages=[{"name": "b", "freeze": ["pose"]}])
 
 
 def test_cli_reports_config_errors_before_compiling(monkeypatch, capsys):
@@ -368,36 +332,34 @@ TINY_IMAGE = {"image_size": [14, 14], "conv_channels": [4, 4, 4], "conv_strides"
               "image_features": 8, "laser_hidden": [8, 8]}
 
 
-@pytest.mark.parametrize("modality", ["laser", "rgb"])
-def test_laser_and_rgb_baselines_train_round_trip(modality, tmp_path):
-    """Laser-only / RGB-only: the env senses the modality, the replay stores it, a stage trains
-    (learner updates happen), checkpoints and evaluates, and the checkpoint loads back as a
-    greedy policy of the right variant."""
+def test_laser_and_rgb_modalities_train_round_trip(tmp_path):
+    """The Laser-only / RGB-only baselines' modalities, in ONE tiny stage (one compile): the env
+    senses both, the replay stores them, the stage trains (learner updates happen), checkpoints
+    and evaluates, and the checkpoint loads back as a greedy policy that reads both. The
+    shipped laser_only / rgb_only configs and their variant names: test_baseline_configs_validate."""
     from terranav_jax.evaluate import checkpoint_policy
     from terranav_jax.train.config import to_dict
 
     if not jax.config.jax_compilation_cache_dir:
         enable_compilation_cache()
-    chex.clear_trace_counter()  # `_chunk` may trace once per trainer; this is a new trainer
-    cfg = tiny_config(tmp_path, modalities=["pose", modality], reward="R", scenario="flat_obstacle",
+    cfg = tiny_config(tmp_path, modalities=["pose", "laser", "rgb"], reward="R", scenario="flat_obstacle",
                       iterations=CHUNK, eval_episodes=2, stages=[{"name": "a", "net": {"use_lstm": False,
                                                                                         **TINY_IMAGE}}])
     st = cfg.stages[0]
     net = net_config(cfg, st)
     trainer = make_train(st, net)
     obs = jax.eval_shape(trainer.env.reset, jax.random.PRNGKey(0)).obs
-    want = {"laser": (10,), "rgb": (14, 14, 3)}[modality]
-    assert tuple(obs[modality].shape) == want
+    assert tuple(obs["laser"].shape) == (10,) and tuple(obs["rgb"].shape) == (14, 14, 3)
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "config.yaml").write_text(json.dumps(to_dict(cfg)))  # as `run` writes it (JSON is YAML)
     result = run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
     assert not result.get("interrupted")
     params = ckpt_lib.load_params(tmp_path / "run" / "a")
-    assert modality in params and "policy" in params
+    assert {"laser", "rgb", "policy"} <= set(params)
     with (tmp_path / "run" / "a" / "iterations.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == CHUNK and int(rows[-1]["grad_steps"]) > 0  # the learner did update
     assert (tmp_path / "run" / "a" / "eval_final.json").exists()
     policy = checkpoint_policy(tmp_path / "run")
-    assert policy.variant == f"{modality}_only" and modality in policy.obs_keys
+    assert {"laser", "rgb"} <= set(policy.obs_keys)
     assert policy.train_scenario == "flat_obstacle" and policy.run_name == "tiny"

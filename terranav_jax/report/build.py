@@ -90,9 +90,12 @@ def training_table(runs: list[Run], window: int) -> str:
                          "n/a" if not s or s["convergence_episode"] is None else
                          f"{s['convergence_episode']} / {s['convergence_value']:.1f}",
                          "n/a" if st.wall_s is None else f"{st.wall_s / 60:.1f}",
-                         T.pct(ev.get("success_rate")) + (f" ({ev.get('episodes')} ep.)" if ev else "") if ev else "n/a"])
+                         T.pct(ev.get("success_rate")) + (f" ({ev.get('episodes')} ep.)" if ev else "") if ev else "n/a",
+                         "last" if not st.selected else
+                         f"{st.selected['iteration']} (val {T.pct(st.selected.get('success_rate'))})"])
     return T.table(["run", "stage", "network", "scene", "episodes", "start → end (0-600)",
-                    "convergence episode / value", "wall (min)", "trainer's greedy eval success"], rows)
+                    "convergence episode / value", "wall (min)", "trainer's greedy eval success (test episodes)",
+                    "parameters of iteration (select_best)"], rows)
 
 
 

@@ -43,6 +43,7 @@ class Stage:
     wall_s: float | None  # the stage's wall time (done.json, else the last wall_s logged)
     eval_final: dict | None  # the trainer's final greedy evaluation summary
     has_checkpoint: bool
+    selected: dict | None = None  # select_best: {iteration, success_rate, ...} of the kept parameters
 
     @property
     def label(self) -> str:
@@ -115,7 +116,8 @@ def read_run(path, label: str | None = None) -> Run:
             returns=_floats(episodes, "episode_return"), episode_iterations=_floats(episodes, "iteration", 0.0),
             log_iterations=it[ok], log_wall_s=wall[ok], wall_s=wall_s,
             eval_final=(ev or {}).get("summary") if ev else (done or {}).get("eval"),
-            has_checkpoint=ck.is_dir() and any(p.name.isdigit() for p in ck.iterdir())))
+            has_checkpoint=ck.is_dir() and any(p.name.isdigit() for p in ck.iterdir()),
+            selected=(done or {}).get("selected")))
     return run
 
 
