@@ -47,7 +47,7 @@ def test_training_rows(ran):
     assert (t["stage"], t["n"], t["devices"], t["iterations"], t["modalities"]) == ("a", 4, 1, CHUNK, ["pose"])
     assert t["grad_steps"] == CHUNK  # learning runs in every iteration of the timed chunk
     assert positive(t["iterations_per_s"], t["env_steps_per_s"], t["compile_s"], t["init_s"], t["peak_rss_mib"])
-    np.testing.assert_allclose(t["env_steps_per_s"], 2 * t["iterations_per_s"])
+    np.testing.assert_allclose(t["env_steps_per_s"], t["n"] * t["iterations_per_s"])
 
 
 def test_markdown_tables(ran):
