@@ -1,4 +1,4 @@
-"""The throughput benchmark at a tiny size: env stepping (physics, N=2, 2 steps), native
+"""The throughput benchmark at a tiny size: env stepping (physics, N=4, 2 steps), native
 MuJoCo, the training-loop timing (the suite's tiny stage, tests/tiny.py, via --train-config)
 and the JSON / markdown it writes."""
 
@@ -19,7 +19,8 @@ def ran(tmp_path_factory):
     d = tmp_path_factory.mktemp("bench")
     js, md, cfg = d / "bench.json", d / "bench.md", d / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(tiny_data(d)))  # the suite's tiny stage: its chunk is compiled once
-    rc = bench.main(["--sizes", "2", "--modes", "physics", "--steps", "2", "--train", "--train-config", str(cfg),
+    # N = 4 and rugged_obstacle without sensors: the same VecEnv programs as tests/test_env.py
+    rc = bench.main(["--sizes", "4", "--modes", "physics", "--steps", "2", "--train", "--train-config", str(cfg),
                      "--train-chunks", "1", "--json", str(js), "--markdown", str(md)])
     assert rc == 0
     return json.loads(js.read_text()), md.read_text()
@@ -34,11 +35,11 @@ def test_env_stepping_rows(ran):
     for k in ("host", "device", "platform", "device_count", "cpu_count", "jax", "steps"):
         assert k in out, k
     (r,) = out["results"]
-    assert (r["mode"], r["n"], r["devices"]) == ("physics", 2, 1)
+    assert (r["mode"], r["n"], r["devices"]) == ("physics", 4, 1)
     assert positive(r["env_steps_per_s"], r["compile_s"], r["reset_compile_s"], r["wall_s"], r["peak_rss_mib"])
     assert "state" not in r
     (nat,) = out["native"]
-    assert nat["n"] == 2 and positive(nat["env_steps_per_s"], nat["physics_steps_per_s"], nat["threads"])
+    assert nat["n"] == 4 and positive(nat["env_steps_per_s"], nat["physics_steps_per_s"], nat["threads"])
 
 
 def test_training_rows(ran):
@@ -55,7 +56,7 @@ def test_markdown_tables(ran):
     assert md == bench.markdown(out)
     lines = md.splitlines()
     assert lines[0].startswith("# terranav_jax benchmark:")
-    rows = [ln for ln in lines if ln.startswith("| physics | 2 | 1 |")]
+    rows = [ln for ln in lines if ln.startswith("| physics | 4 | 1 |")]
     assert len(rows) == 1 and rows[0].count("|") == 9
     assert any(ln.startswith("| native MuJoCo (") for ln in lines)
     assert any(ln.startswith("| a (flat_open) | pose | 4 | 1 | 16 |") for ln in lines)
