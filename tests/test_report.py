@@ -168,7 +168,7 @@ def _fake_run(root, name, stages, checkpoint=True):
 def test_baseline_runs_fill_their_rows(tmp_path):
     """The configs/baselines/ runs (found by run name) win Tables VI and VII over other runs of the
     same network; the curriculum fills what no baseline run covers; Table IV finds nonseparated."""
-    from terranav_jax.report.build import _vii_rank, find_non_separated, table_vi_stages, table_vii_stages
+    from terranav_jax.report.build import _vii_rank, find_non_separated, section_v, table_vi_stages, table_vii_stages
     from terranav_jax.report.runs import Evaluation, collect
 
     img = dict(modalities=["pose", "image"], freeze=["pose"], load={"pose": "x"})
@@ -205,6 +205,15 @@ def test_baseline_runs_fill_their_rows(tmp_path):
                                   {"train_scenario": "rugged_obstacle", "run_name": "other"},
                                   {"train_scenario": "rugged_obstacle", "run_name": "baseline_pose_image"}])]
     assert [e.path.stem for e in sorted(evs, key=_vii_rank)] == ["2", "1", "0"]
+    # Table V (modal separation) takes the curriculum's stage before a baseline run of the same
+    # network, whatever the file order
+    v_evs = [Evaluation(tmp_path / f"{name}.json", {"variant": "pose_image", "scenario": "flat_obstacle",
+                                                    "protocol": "fixed_seed", "run_name": name, "seed": 0,
+                                                    "metrics": {"success_rate": rate, "episodes": 100}})
+             for name, rate in (("baseline_difenet", 0.0), ("curriculum", 0.9))]
+    table = section_v([], v_evs)
+    row = next(ln for ln in table.splitlines() if "| Pose+Image |" in ln and "flat_obstacle" in ln)
+    assert "90% / 95%" in row and "curriculum.json" in row, row
 
 
 def test_variant_names_have_one_definition():

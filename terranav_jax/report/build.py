@@ -120,8 +120,17 @@ def section_iv(runs, window) -> tuple[str, list]:
     return md, curves
 
 
+def _v_rank(ev: Evaluation) -> int:
+    """Table V is the modal-separation ablation: a labelled evaluation first, then the
+    curriculum's stages, then the baseline runs (configs/baselines) of the same network."""
+    if ev.label is not None:
+        return 0
+    baselines = set(T.TABLE_VI_RUNS.values()) | set(T.TABLE_VII_RUNS.values()) | set(T.NON_SEPARATED_RUNS)
+    return 2 if ev.data.get("run_name") in baselines else 1
+
+
 def section_v(runs, evals) -> str:
-    idx = eval_index(evals)
+    idx = {k: sorted(v, key=_v_rank) for k, v in eval_index(evals).items()}  # stable: input order within a rank
     rows = []
     for modality, scene, scenario, protocol, setup, variant, paper in T.TABLE_V:
         cands = idx.get((variant, scenario, protocol), [])
@@ -131,7 +140,8 @@ def section_v(runs, evals) -> str:
             ours = T.pct(ev.metrics["success_rate"])
             source = f"`{ev.path.name}`: {ev.metrics['episodes']} episodes, `{protocol}`, seed {ev.data.get('seed')}"
         else:
-            other = [e for (v, s, _), es in idx.items() if v == variant and s == scenario for e in es]
+            other = sorted((e for (v, s, _), es in idx.items() if v == variant and s == scenario for e in es),
+                           key=_v_rank)
             stage = next((st for r in runs for st in r.stages if st.variant == variant and st.scenario == scenario
                           and st.eval_final), None)
             if other:
