@@ -293,6 +293,9 @@ class BestParams:
         self.dir = stage_dir / "best"
         self.info_path = stage_dir / "best.json"
         self.info = json.loads(self.info_path.read_text()) if self.info_path.exists() else None
+        old = self.dir.with_name("best.old")
+        if not self.dir.exists() and old.exists():  # interrupted between the two renames of `offer`
+            old.rename(self.dir)
 
     @staticmethod
     def score(summary: dict) -> tuple[float, float]:
@@ -304,23 +307,25 @@ class BestParams:
             return False
         import orbax.checkpoint as ocp
 
-        tmp = self.dir.with_name("best.tmp")
-        if tmp.exists():
-            import shutil
+        import shutil
 
+        tmp, old = self.dir.with_name("best.tmp"), self.dir.with_name("best.old")
+        if tmp.exists():
             shutil.rmtree(tmp)
         with ocp.StandardCheckpointer() as saver:
             saver.save(tmp.resolve(), jax.device_get(params))
-        if self.dir.exists():
-            import shutil
-
-            shutil.rmtree(self.dir)
+        if self.dir.exists():  # keep the previous best until the new one is in place
+            if old.exists():
+                shutil.rmtree(old)
+            self.dir.rename(old)
         tmp.rename(self.dir)
         self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
                      "episode_return_mean": float(summary["episode_return_mean"])}
         tmp_info = self.info_path.with_suffix(".tmp")
         tmp_info.write_text(json.dumps(self.info))
         os.replace(tmp_info, self.info_path)
+        if old.exists():
+            shutil.rmtree(old)
         return True
 
     def restore(self, like):
