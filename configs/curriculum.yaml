@@ -8,6 +8,12 @@
 # policy it builds on (drive to the goal; stage 4: drive + avoid obstacles) and learns to
 # use the new features, instead of relearning goal seeking at batch 32. The policy is not
 # frozen: it trains in every stage. Drop `policy:` from `load` to train it from scratch.
+#
+# Rough terrain (stages 3 and 4; our choice, against Table III's gamma = 0.9): gamma 0.97,
+# 3-step returns and a -100 terminal overturn penalty. At 1 m/s and 0.1 s per step, gamma
+# 0.9 is a ~10-step (1 m) horizon, while a pit or boulder (radius 0.8-2 m) must be steered
+# around from 2-4 m away, which is what the 5 m point-cloud box sees. With gamma 0.9, stage 3
+# reached 0.75 validation / 0.80 test success at best; with these three, 0.91 / 0.94 (README).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -43,7 +49,7 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}   # policy: warm start (see the header)
     freeze: [pose]
-    iterations: 4000            # 128k env steps
+    iterations: 3000            # 96k env steps (its best validation came at 1500 in two runs)
     batch_size: 32              # Table III
     updates_per_iteration: 2    # replay ratio 2 x 32 / 32 = 2
     buffer_size: 50000          # ~5 kB per transition (50 x 50 float16 depth): 0.25 GB
@@ -58,6 +64,9 @@ stages:
     iterations: 5000            # 160k env steps: this stage is cheap (no camera)
     batch_size: 32
     updates_per_iteration: 2
+    gamma: 0.97                 # rough terrain: a 33-step horizon, not 10 (see the header)
+    n_step: 3
+    r_overturn: -100
     buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
     success_bar: 0.85
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
@@ -67,8 +76,11 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
     freeze: [pose, image, point]
-    iterations: 3000
+    iterations: 4000            # 128k env steps
     batch_size: 32
     updates_per_iteration: 2
+    gamma: 0.97                 # as stage 3
+    n_step: 3
+    r_overturn: -100
     buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
     success_bar: 0.90

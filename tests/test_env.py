@@ -141,6 +141,22 @@ def test_stage_reward_presets_switch_terms_off():
         R.RewardConfig(terms=("dis", "speed"))
 
 
+def test_overturn_penalty_is_off_by_default_and_booked_under_rp():
+    args = (jnp.float32(3.0), jnp.float32(3.0), jnp.float32(9.0), jnp.float32(35.0), jnp.float32(0.0))
+    paper = R.RewardConfig(terms=R.PRESETS["R3"])
+    terms, total = R.reward_terms(paper, *args)
+    assert R.add_overturn_penalty(paper, terms, total, jnp.bool_(True)) == (terms, total)  # eqs. 6-16 only
+    shaped = R.RewardConfig(terms=R.PRESETS["R3"], r_overturn=-200.0)
+    t2, total2 = R.add_overturn_penalty(shaped, terms, total, jnp.bool_(True))
+    assert float(t2["rp"]) == float(terms["rp"]) - 200.0 == -210.0
+    assert float(total2) == float(total) - 200.0
+    t3, total3 = R.add_overturn_penalty(shaped, terms, total, jnp.bool_(False))
+    assert float(total3) == float(total) and float(t3["rp"]) == -10.0
+    no_rp = R.RewardConfig(terms=R.PRESETS["R2"], r_overturn=-200.0)  # only where the rp term is on
+    terms2, tot = R.reward_terms(no_rp, *args)
+    assert float(R.add_overturn_penalty(no_rp, terms2, tot, jnp.bool_(True))[1]) == float(tot)
+
+
 # ---------------------------------------------------------------- terminations
 def test_goal_reached_terminates_with_success(flat_env, flat_step):
     state = flat_env.reset(jax.random.PRNGKey(5))

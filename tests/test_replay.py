@@ -118,6 +118,34 @@ def test_sample_rebuilds_observations_exactly(filled):
     assert n_boundary > 50, "the stream should exercise episode starts (clamped frame lags)"
 
 
+def test_n_step_returns_stop_at_episode_ends(filled):
+    """n = 3: R = r_t + g r_{t+1} + g^2 r_{t+2} cut after the first done, next_obs = row t + 3."""
+    buf, log = filled
+    n, gamma = 3, 0.5
+    batch = jax.device_get(jax.jit(replay.sample, static_argnums=(2, 3, 4, 5))(
+        buf, jax.random.PRNGKey(4), 512, FRAME_LAGS, n, gamma))
+    cut = 0
+    for i in range(512):
+        t, e = int(batch["t"][i]), int(batch["env"][i])
+        assert t + n <= len(log) - 1, "the n-th successor must be written"
+        expected, ended = 0.0, False
+        for k in range(n):
+            _, _, reward, done, _ = log[t + k]
+            expected += gamma ** k * reward[e]
+            if done[e]:
+                ended = True
+                break
+        np.testing.assert_allclose(batch["reward"][i], expected, rtol=1e-6)
+        assert bool(batch["done"][i]) == ended
+        if ended:
+            cut += 1
+        else:
+            np.testing.assert_array_equal(batch["next_obs"]["pose"][i], log[t + n][0]["pose"][e])
+            np.testing.assert_array_equal(batch["next_obs"]["depth"][i], log[t + n][0]["depth"][e])
+    assert 20 < cut < 492, "the sample should mix cut and full 3-step returns"
+    assert int(replay.num_sampleable(buf, FRAME_LAGS, n)) < int(replay.num_sampleable(buf, FRAME_LAGS, 1))
+
+
 def test_sampling_covers_rows_uniformly_and_only_sampleable(filled):
     buf, _ = filled
     mask = np.asarray(replay.sampleable(buf, FRAME_LAGS))

@@ -206,6 +206,25 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["stages.0.iterations=1001"])
     with pytest.raises(ConfigError, match=r"scenario"):
         load_config(STAGE1, ["stages.0.scenario=no_such_scene"])
+    with pytest.raises(ConfigError, match=r"lr_schedule: must be 'constant' or 'linear'"):
+        load_config(STAGE1, ["lr_schedule=cosine"])
+    with pytest.raises(ConfigError, match=r"lr_end: must be in \[0, lr"):
+        load_config(STAGE1, ["lr_schedule=linear", "lr_end=0.01"])
+    with pytest.raises(ConfigError, match=r"n_step: must be in \[1, 16\]"):
+        load_config(STAGE1, ["n_step=0"])
+    with pytest.raises(ConfigError, match=r"r_overturn: a penalty, must be <= 0"):
+        load_config(STAGE1, ["r_overturn=50"])
+
+
+def test_linear_lr_schedule_falls_to_lr_end():
+    from terranav_jax.train.dqn import learning_rate
+
+    stage = load_config(STAGE1, ["lr_schedule=linear", "lr=1e-3", "lr_end=1e-4", "iterations=1000",
+                                 "updates_per_iteration=2", "chunk_iterations=250"]).stages[0]
+    schedule = learning_rate(stage, start_rows=200)  # 800 update rounds x 2 gradient steps
+    np.testing.assert_allclose([schedule(0), schedule(800), schedule(1600), schedule(5000)],
+                               [1e-3, 5.5e-4, 1e-4, 1e-4], rtol=1e-5)
+    assert learning_rate(load_config(STAGE1, []).stages[0]) == 1e-3  # Table III: constant
 
 
 def test_missing_checkpoint_is_named(tmp_path):

@@ -33,6 +33,11 @@ class RewardConfig:
     rp_low_deg: float = 10.0  # eqs. 14-15
     rp_high_deg: float = 20.0
     overturn_deg: float = 30.0  # termination
+    # Our addition, off by default (0 = the paper's reward): a terminal penalty on the step
+    # that ends an episode by overturning, added to the rp term where that term is on. The
+    # paper's R3 / R penalise tilt only (eqs. 13-15), so ending in a pit costs the agent no
+    # more than the ~25 reward of the next 10 steps it forgoes at gamma = 0.9 (see README).
+    r_overturn: float = 0.0
 
     def __post_init__(self):
         unknown = set(self.terms) - set(TERMS)
@@ -80,3 +85,13 @@ def reward_terms(cfg: RewardConfig, d_now, d_prev, d_obs, roll_deg, pitch_deg):
     }
     values = {k: (v if k in cfg.terms else jnp.zeros_like(v)) for k, v in values.items()}
     return values, sum(values.values())
+
+
+def add_overturn_penalty(cfg: RewardConfig, terms: dict, reward, overturn):
+    """cfg.r_overturn on the step an episode ends by overturning, booked under the rp term
+    (only where that term is on). With r_overturn = 0 (the paper) terms and reward pass through."""
+    if not cfg.r_overturn or "rp" not in cfg.terms:
+        return terms, reward
+    penalty = jnp.where(overturn, jnp.float32(cfg.r_overturn), 0.0)
+    return dict(terms, rp=terms["rp"] + penalty), reward + penalty
+

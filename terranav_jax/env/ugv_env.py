@@ -22,7 +22,7 @@ from flax import struct
 from mujoco import mjx
 
 from terranav_jax.env import model as vehicle
-from terranav_jax.env.rewards import RewardConfig, reward_terms
+from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
 from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import BOX, height_at
@@ -327,6 +327,7 @@ class UGVEnv:
         collision = collision & ~success & ~overturn & ~blowup
         out = out & ~success & ~overturn & ~collision & ~blowup
         done = blowup | success | overturn | collision | out | timeout
+        terms, reward = add_overturn_penalty(rcfg, terms, reward, overturn)  # 0 unless configured
         timeout = timeout & ~(blowup | success | overturn | collision | out)
 
         moved = jnp.linalg.norm(data.qpos[:2] - state.data.qpos[:2])

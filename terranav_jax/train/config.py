@@ -60,6 +60,7 @@ class StageConfig:
     modalities: tuple[str, ...] = ("pose",)
     reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
+    r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     sensors: dict = dataclasses.field(default_factory=dict)  # sensor config overrides
     net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
     # modal separation
@@ -78,7 +79,12 @@ class StageConfig:
     buffer_size: int = 200_000  # transitions
     buffer_dtype: str = "float16"  # storage of depth / points (pose is float32)
     lr: float = 1e-3
+    # 'constant' (Table III) or 'linear': lr falls linearly to lr_end over the stage's
+    # gradient steps (a stabiliser for the greedy policy late in a stage; our addition)
+    lr_schedule: str = "constant"
+    lr_end: float = 1e-4
     gamma: float = 0.9
+    n_step: int = 1  # n-step returns (1 = the paper's one-step target); see replay.py
     double_dqn: bool = True
     huber_delta: float = 1.0
     max_grad_norm: float = 10.0  # 0 = no clipping
@@ -507,6 +513,14 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                               f"{st.iterations * st.num_envs} env steps (iterations x num_envs): it would never learn")
         if st.lr <= 0:
             raise ConfigError(f"{p}.lr: must be > 0, got {st.lr}")
+        if st.r_overturn > 0:
+            raise ConfigError(f"{p}.r_overturn: a penalty, must be <= 0, got {st.r_overturn}")
+        if st.lr_schedule not in ("constant", "linear"):
+            raise ConfigError(f"{p}.lr_schedule: must be 'constant' or 'linear', got {st.lr_schedule!r}")
+        if not 0.0 <= st.lr_end <= st.lr:
+            raise ConfigError(f"{p}.lr_end: must be in [0, lr = {st.lr}], got {st.lr_end}")
+        if not 1 <= st.n_step <= 16:
+            raise ConfigError(f"{p}.n_step: must be in [1, 16], got {st.n_step}")
         if not 0.0 <= st.gamma < 1.0:
             raise ConfigError(f"{p}.gamma: must be in [0, 1), got {st.gamma}")
         if st.huber_delta <= 0:

@@ -16,12 +16,14 @@ Choices (paper III-A-1 and Table III; see also the README):
 * Replay: `replay.py` (newest frame per row, frames rebuilt at sample time, memory
   documented there). Rows VecEnv marks `valid = False` are never sampled.
 * Target: y = r + gamma (1 - done) Q_target(s', a*), with a* = argmax Q_online(s') when
-  `double_dqn` (else max Q_target). Every `done` is terminal, timeouts included: with
+  `double_dqn` (else max Q_target). With `n_step` = n > 1: y = R_n + gamma^n (1 - done)
+  Q_target(s_{t+n}, a*), R_n the discounted n-step return cut at the episode's end. Every `done` is terminal, timeouts included: with
   auto-reset the true final observation of a timed-out episode is not kept, and with
   gamma = 0.9 (a ~10-step horizon) against 400-step episodes the bias is negligible.
 * Target network: a hard copy every `target_period` gradient steps (`target_update:
   period`, the default) or Polyak averaging with `tau` every gradient step (`polyak`).
-* Loss: Huber (delta `huber_delta`) on the TD error; Adam(lr), optional global-norm clip.
+* Loss: Huber (delta `huber_delta`) on the TD error; Adam(lr), optional global-norm clip;
+  lr constant (Table III) or, with `lr_schedule: linear`, falling to `lr_end`.
 * Freezing (modal separation): a boolean mask over the parameter leaves lives in the
   state; frozen leaves get zero gradients and zero updates, so they stay bit-identical.
   The mask is data, not a static argument, so every stage of one network shape shares a
@@ -74,10 +76,19 @@ def epsilon(stage: StageConfig, env_steps):
     return jnp.maximum(stage.eps_min, eps)
 
 
+def learning_rate(stage: StageConfig, start_rows: int = 0):
+    """Adam's step size: Table III's constant lr, or with lr_schedule='linear' a linear fall
+    to lr_end over the stage's gradient steps (those after learning starts)."""
+    if stage.lr_schedule == "constant":
+        return stage.lr
+    rounds = -(-max(stage.iterations - start_rows, 1) // stage.update_every)
+    return optax.linear_schedule(stage.lr, stage.lr_end, max(1, rounds * stage.updates_per_iteration))
+
+
 def stage_env_config(stage: StageConfig) -> EnvConfig:
     """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
     (sized by the stage's resolved `sensors`, i.e. for its network; see config.resolve_sensors)."""
-    reward = RewardConfig(terms=REWARD_PRESETS[stage.reward], r_goal=stage.r_goal)
+    reward = RewardConfig(terms=REWARD_PRESETS[stage.reward], r_goal=stage.r_goal, r_overturn=stage.r_overturn)
     sensed = tuple(m for m in stage.modalities if m != "pose")
     sensors = None
     if sensed:
@@ -144,10 +155,11 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     rows = replay.capacity_rows(stage.buffer_size, num_envs)
     frame_dtype = jnp.dtype(stage.buffer_dtype)
     # Updates start once this many rows are written (2: a row and its successor).
-    start_rows = max(-(-stage.learning_starts // num_envs), 2)
+    # (n-step returns need n successors: n + 1 rows.)
+    start_rows = max(-(-stage.learning_starts // num_envs), stage.n_step + 1)
 
     transforms = [optax.clip_by_global_norm(stage.max_grad_norm)] if stage.max_grad_norm > 0 else []
-    tx = optax.chain(*transforms, optax.adam(stage.lr))
+    tx = optax.chain(*transforms, optax.adam(learning_rate(stage, start_rows)))
 
     def pick(obs):
         return {k: obs[k] for k in obs_keys}
@@ -207,7 +219,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         else:
             q_next = jnp.max(q_next_target, axis=-1)
         not_done = 1.0 - batch["done"].astype(jnp.float32)
-        y = jax.lax.stop_gradient(batch["reward"] + stage.gamma * not_done * q_next)
+        y = jax.lax.stop_gradient(batch["reward"] + stage.gamma ** stage.n_step * not_done * q_next)
         loss = jnp.mean(optax.huber_loss(q_sa, y, delta=stage.huber_delta))
         return loss, {"q_mean": jnp.mean(q_sa), "td_abs": jnp.mean(jnp.abs(q_sa - y))}
 
@@ -252,7 +264,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         # batches are drawn here, outside the cond and the scan: passing the (large) buffer
         # into their bodies makes XLA copy it every iteration.
         keys = jax.random.split(k_learn, stage.updates_per_iteration)
-        batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.batch_size, lags))(keys)
+        batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.batch_size, lags, stage.n_step, stage.gamma))(keys)
         if batch_sharding is not None:  # data-parallel learning: each device takes a slice of
             batches = jax.lax.with_sharding_constraint(batches, batch_sharding)  # the batch
 

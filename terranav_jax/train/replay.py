@@ -24,7 +24,13 @@ consecutive (a pending env only ever follows a done row). The next observation i
 t + 1 rebuilt the same way; after a done row it belongs to the next episode and is
 masked out of the target by (1 - done).
 
-A row is sampled only when it is valid, row t + 1 exists, and every frame it needs is
+n-step returns (`n_step` = n): the sample's reward is
+R = sum_{k<n} gamma^k r_{t+k}, cut after the first done row, its `done` says whether the
+episode ended within those n rows, and its `next_obs` is row t + n (masked out by done when
+the episode ended earlier). Rows of one episode are consecutive, so without a done in
+t..t+n-1 the rows t+1..t+n are that episode's. n = 1 is the one-step transition.
+
+A row is sampled only when it is valid, rows up to t + n exist, and every frame it needs is
 still in the ring. Sampling is uniform over such rows, exactly (integer cumsum +
 searchsorted), with replacement.
 
@@ -115,16 +121,28 @@ def _logical_times(buf: ReplayState):
     return oldest + (phys - oldest) % rows, oldest
 
 
-def sampleable(buf: ReplayState, lags: Sequence[int]) -> jnp.ndarray:
-    """(T, N) bool: rows that may be sampled (valid, successor written, frames still held)."""
+def sampleable(buf: ReplayState, lags: Sequence[int], n_step: int = 1) -> jnp.ndarray:
+    """(T, N) bool: rows that may be sampled (valid, n successors written, frames still held)."""
     t, oldest = _logical_times(buf)
     t = t[:, None]
     back = jnp.minimum(max(lags), buf.step.astype(jnp.int32))
-    return buf.valid & (t + 1 <= buf.total - 1) & (t - back >= oldest)
+    return buf.valid & (t + n_step <= buf.total - 1) & (t - back >= oldest)
 
 
-def num_sampleable(buf: ReplayState, lags: Sequence[int]) -> jnp.ndarray:
-    return jnp.sum(sampleable(buf, lags), dtype=jnp.int32)
+def num_sampleable(buf: ReplayState, lags: Sequence[int], n_step: int = 1) -> jnp.ndarray:
+    return jnp.sum(sampleable(buf, lags, n_step), dtype=jnp.int32)
+
+
+def _n_step_return(buf: ReplayState, t_logical, env, n_step: int, gamma: float):
+    """(R, done): the discounted reward of rows t..t+n-1, cut after the first done."""
+    rows = buf.step.shape[0]
+    ret = jnp.zeros(t_logical.shape, jnp.float32)
+    alive = jnp.ones(t_logical.shape, bool)
+    for k in range(n_step):  # static and small (n <= a few)
+        phys = (t_logical + k) % rows
+        ret = ret + jnp.where(alive, (gamma ** k) * buf.reward[phys, env], 0.0)
+        alive = alive & ~buf.done[phys, env]
+    return ret, ~alive
 
 
 def _observation(buf: ReplayState, t_logical, env, lags, dtype=jnp.float32):
@@ -141,15 +159,18 @@ def _observation(buf: ReplayState, t_logical, env, lags, dtype=jnp.float32):
     return obs
 
 
-def sample(buf: ReplayState, key, batch_size: int, lags: Sequence[int]) -> dict:
+def sample(buf: ReplayState, key, batch_size: int, lags: Sequence[int], n_step: int = 1,
+           gamma: float = 1.0) -> dict:
     """A uniform batch (with replacement) of sampleable rows.
 
     Returns {'obs', 'action', 'reward', 'done', 'next_obs', 't', 'env'} with a leading
-    batch axis. Only call when `num_sampleable(buf, lags) > 0` (the trainer's
-    learning_starts guarantees it); otherwise the rows are arbitrary.
+    batch axis; with n_step > 1, 'reward' is the n-step return discounted by `gamma` and
+    'next_obs' the observation n rows later (see the module docstring). Only call when
+    `num_sampleable(buf, lags, n_step) > 0` (the trainer's learning_starts guarantees it);
+    otherwise the rows are arbitrary.
     """
     rows, num_envs = buf.step.shape
-    mask = sampleable(buf, lags).ravel()
+    mask = sampleable(buf, lags, n_step).ravel()
     cdf = jnp.cumsum(mask.astype(jnp.int32))
     u = jax.random.randint(key, (batch_size,), 0, jnp.maximum(cdf[-1], 1))
     flat = jnp.searchsorted(cdf, u, side="right").astype(jnp.int32)
@@ -157,12 +178,13 @@ def sample(buf: ReplayState, key, batch_size: int, lags: Sequence[int]) -> dict:
     phys, env = flat // num_envs, flat % num_envs
     t_log, _ = _logical_times(buf)
     t = t_log[phys]
+    reward, done = _n_step_return(buf, t, env, n_step, gamma)
     return {
         "obs": _observation(buf, t, env, lags),
-        "next_obs": _observation(buf, t + 1, env, lags),
+        "next_obs": _observation(buf, t + n_step, env, lags),
         "action": buf.action[phys, env],
-        "reward": buf.reward[phys, env],
-        "done": buf.done[phys, env],
+        "reward": reward,
+        "done": done,
         "t": t,
         "env": env,
     }
