@@ -18,14 +18,19 @@ stages:
       point: runs/stage3_point-latest/stage3_point
     freeze: [pose, image, point]
     num_envs: 32
-    iterations: 3000
+    iterations: 4000
     chunk_iterations: 250
     batch_size: 32
     updates_per_iteration: 2
     learning_starts: 5000
     target_period: 50
+    gamma: 0.97                 # rough terrain: see configs/curriculum.yaml
+    n_step: 3
+    r_overturn: -100
     reward_scale: 0.1
     buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
     eval_episodes: 100
     checkpoint_every: 500
+    eval_every: 500             # validation evaluations; select_best keeps the best
+    select_best: true
     success_bar: 0.90

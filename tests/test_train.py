@@ -14,6 +14,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from terranav_jax.train import checkpoint as ckpt_lib
@@ -80,6 +81,33 @@ def test_loss_falls_on_a_fixed_batch(tiny):
         p, _, opt_state, steps, loss, _ = trainer.update(p, target, opt_state, trainable, jnp.zeros((), jnp.int32), batch)
         losses.append(float(loss))
     assert losses[-1] < 0.3 * losses[0], losses[::25]
+
+
+def test_n_step_target_discounts_by_gamma_to_the_n(tiny, tmp_path):
+    """y = R_n + gamma^n (1 - done) Q_target(s_{t+n}, argmax Q_online): the loss matches it."""
+    cfg, trainer = tiny
+    stage = tiny_config(tmp_path, n_step=3, gamma=0.9, double_dqn=True).stages[0]
+    from terranav_jax.train.dqn import make_train
+
+    three = make_train(stage, trainer.net_cfg, env=trainer.env)  # the loss only: no env compile
+    rng = np.random.default_rng(3)
+    b = 8
+    obs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)}
+    nobs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)}
+    batch = {"obs": obs, "next_obs": nobs, "action": jnp.asarray(rng.integers(0, 21, b), jnp.int32),
+             "reward": jnp.asarray(rng.normal(size=b), jnp.float32), "done": jnp.asarray([True, False] * 4)}
+    params = trainer.net.init(jax.random.PRNGKey(1), obs)["params"]
+    target = trainer.net.init(jax.random.PRNGKey(2), obs)["params"]
+    q = lambda p, o: trainer.net.apply({"params": p}, o)  # noqa: E731
+    a_star = jnp.argmax(q(params, nobs), -1)
+    q_next = jnp.take_along_axis(q(target, nobs), a_star[:, None], -1)[:, 0]
+    y = batch["reward"] + 0.9 ** 3 * (1.0 - batch["done"]) * q_next
+    q_sa = jnp.take_along_axis(q(params, obs), batch["action"][:, None], -1)[:, 0]
+    expected = jnp.mean(optax.huber_loss(q_sa, y, delta=1.0))
+    loss, _ = three.loss_fn(params, target, batch)
+    np.testing.assert_allclose(float(loss), float(expected), rtol=1e-5)
+    one, _ = trainer.loss_fn(params, target, batch)  # n = 1 discounts by gamma only
+    assert abs(float(one) - float(loss)) > 1e-4
 
 
 def test_frozen_modules_unchanged_after_a_stage(tiny, tmp_path):
