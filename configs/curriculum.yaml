@@ -13,7 +13,8 @@
 # 3-step returns and a -100 terminal overturn penalty. At 1 m/s and 0.1 s per step, gamma
 # 0.9 is a ~10-step (1 m) horizon, while a pit or boulder (radius 0.8-2 m) must be steered
 # around from 2-4 m away, which is what the 5 m point-cloud box sees. With gamma 0.9, stage 3
-# reached 0.75 validation / 0.80 test success at best; with these three, 0.91 / 0.94 (README).
+# reached 0.75 validation / 0.80 test success at best; with these three, 0.91 / 0.94 in the
+# same standalone run, but 0.78 and 0.52 test for two other seeds (README: it varies by seed).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
