@@ -15,6 +15,11 @@
 # around from 2-4 m away, which is what the 5 m point-cloud box sees. With gamma 0.9, stage 3
 # reached 0.75 validation / 0.80 test success at best; with these three, 0.91 / 0.94 in the
 # same standalone run, but 0.78 and 0.52 test for two other seeds (README: it varies by seed).
+#
+# Restarts (stage 3; our addition): because that spread is larger than any setting's effect,
+# stage 3 trains twice from the same stage-1 modules with two training keys (restart 0 is the
+# stage's own key) and keeps the restart with the better validation score; both use the same
+# validation and test episodes. Stage 2 runs 2000 iterations, not 3000, to pay for it.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -50,7 +55,7 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}   # policy: warm start (see the header)
     freeze: [pose]
-    iterations: 3000            # 96k env steps (its best validation came at 1500 in two runs)
+    iterations: 2000            # 64k env steps (its best validation came at 1500 in three runs)
     batch_size: 32              # Table III
     updates_per_iteration: 2    # replay ratio 2 x 32 / 32 = 2
     buffer_size: 50000          # ~5 kB per transition (50 x 50 float16 depth): 0.25 GB
@@ -62,7 +67,8 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}
     freeze: [pose]
-    iterations: 5000            # 160k env steps: this stage is cheap (no camera)
+    iterations: 5000            # 160k env steps per restart: this stage is cheap (no camera)
+    restarts: 2                 # two runs, the better on validation kept (see the header)
     batch_size: 32
     updates_per_iteration: 2
     gamma: 0.97                 # rough terrain: a 33-step horizon, not 10 (see the header)

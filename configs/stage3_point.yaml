@@ -28,4 +28,5 @@ stages:
     checkpoint_every: 500
     eval_every: 500             # validation evaluations; select_best keeps the best
     select_best: true
+    restarts: 2                 # two training keys, the better on validation kept (curriculum.yaml)
     success_bar: 0.85

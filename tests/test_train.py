@@ -208,6 +208,50 @@ def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
     np.testing.assert_allclose((again["success_rate"], again["episode_return_mean"]), top, rtol=1e-5)
 
 
+def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
+    """restarts: K runs with their own keys in <stage>/restart_<r>/, all on the same validation
+    and test episodes; the best on validation is copied up as the stage's result. Restart 0
+    is the single run."""
+    from terranav_jax.train.run import run_restarts
+
+    _, trainer = tiny
+    settings = dict(iterations=2 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True)
+    cfg = tiny_config(tmp_path, restarts=2, **settings)
+    run_dir = tmp_path / "run"
+    result = run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    run_stage(tmp_path / "single", tiny_config(tmp_path, **settings), 0, StopFlag(), progress=False, trainer=trainer)
+    single = json.loads((tmp_path / "single" / "a" / "done.json").read_text())
+    subs = [json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text()) for r in range(2)]
+
+    def csv_rows(path):  # without the wall clock
+        with path.open() as f:
+            return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
+
+    logs = [csv_rows(run_dir / "a" / f"restart_{r}" / "iterations.csv") for r in range(2)]
+    assert logs[0] == csv_rows(tmp_path / "single" / "a" / "iterations.csv")  # restart 0 = the single run
+    assert subs[0]["selected"] == single["selected"] and subs[0]["eval"] == single["eval"]
+    assert logs[0] != logs[1]  # restart 1 trained with another key
+    # the kept restart: the better validation score (success, then return; the first on a tie)
+    score = [(s["selected"]["success_rate"], s["selected"]["episode_return_mean"]) for s in subs]
+    best = 0 if score[0] >= score[1] else 1
+    assert result["restart"] == best
+    assert [r["selected"] for r in result["restarts"]] == [s["selected"] for s in subs]
+    assert result["eval"] == subs[best]["eval"]
+    np.testing.assert_allclose(result["wall_s"], subs[0]["wall_s"] + subs[1]["wall_s"])
+    assert result["env_steps_all_restarts"] == 2 * result["env_steps"]
+    # <stage>/ holds the kept restart's parameters and logs, and its done.json the summary
+    assert leaves_equal(ckpt_lib.load_params(run_dir / "a"), ckpt_lib.load_params(run_dir / "a" / f"restart_{best}"))
+    assert csv_rows(run_dir / "a" / "evals.csv") == csv_rows(run_dir / "a" / f"restart_{best}" / "evals.csv")
+    assert json.loads((run_dir / "a" / "done.json").read_text())["restart"] == best
+    # val and test episodes are shared: both restarts' test rows are on the same episodes, so a
+    # restart re-evaluated on its own checkpoint repeats its numbers
+    from terranav_jax.train.run import eval_key
+
+    again = summarize(evaluate_policy(trainer.env, trainer.net, ckpt_lib.load_params(run_dir / "a"), eval_key(cfg, 0), 3))
+    np.testing.assert_allclose(again["success_rate"], subs[best]["eval"]["success_rate"])
+    np.testing.assert_allclose(again["episode_return_mean"], subs[best]["eval"]["episode_return_mean"], rtol=1e-5)
+
+
 # ---------------------------------------------------------------- config errors (no compile)
 def test_bad_key_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"batch_sise.*did you mean 'batch_size'"):
@@ -242,6 +286,10 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["n_step=0"])
     with pytest.raises(ConfigError, match=r"r_overturn: a penalty, must be <= 0"):
         load_config(STAGE1, ["r_overturn=50"])
+    with pytest.raises(ConfigError, match=r"restarts: must be >= 1"):
+        load_config(STAGE1, ["restarts=0"])
+    with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
+        load_config(STAGE1, ["restarts=2"])
 
 
 def test_linear_lr_schedule_falls_to_lr_end():

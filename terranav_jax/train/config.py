@@ -105,6 +105,10 @@ class StageConfig:
     # from chunk to chunk; this keeps the peak instead of wherever the last chunk landed.
     select_best: bool = False
     checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
+    # Restarts (our addition): train the stage this many times from the same start with
+    # different training keys and keep the restart whose select_best parameters scored best
+    # on the (shared) validation episodes; 1 = one run. Needs select_best. See run.run_restarts.
+    restarts: int = 1
     success_bar: float = 0.0  # the bar for this stage, reported against the eval
 
 
@@ -532,6 +536,11 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
             raise ConfigError(f"{p}.target_update: must be 'period' or 'polyak', got {st.target_update!r}")
         if not 0.0 < st.tau <= 1.0:
             raise ConfigError(f"{p}.tau: must be in (0, 1], got {st.tau}")
+        if st.restarts < 1:
+            raise ConfigError(f"{p}.restarts: must be >= 1, got {st.restarts}")
+        if st.restarts > 1 and not st.select_best:
+            raise ConfigError(f"{p}.restarts: {st.restarts} restarts need select_best: true (and eval_every > 0) "
+                              "to choose between them")
         if st.buffer_dtype not in ("float16", "bfloat16", "float32"):
             raise ConfigError(f"{p}.buffer_dtype: must be float16, bfloat16 or float32, got {st.buffer_dtype!r}")
         if not 0.0 <= st.success_bar <= 1.0:

@@ -12,6 +12,8 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
   <stage>/done.json           written when the stage is complete (resume skips it)
   <stage>/tb/                 TensorBoard events (tensorboardX), step = iteration
   <stage>/checkpoints/<it>/   orbax checkpoints (see checkpoint.py)
+  <stage>/restart_<r>/        restarts > 1: each restart's own files as above; the kept one's
+                              are copied up into <stage>/ (run_restarts)
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import datetime as _dt
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -251,15 +254,29 @@ def stage_key(cfg: RunConfig, index: int):
     return jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
 
 
-def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | None = None, resume: bool = True):
-    """(trainer, state, meta) of a stage: restored from its latest checkpoint, or fresh."""
+def restart_key(cfg: RunConfig, index: int, restart: int):
+    """Training key of one of a stage's `restarts`: restart 0 is the stage's own key, so a
+    stage with restarts > 1 repeats its single run as restart 0."""
+    key = stage_key(cfg, index)
+    return key if restart == 0 else jax.random.fold_in(key, 30_000 + restart)
+
+
+def stage_directory(run_dir: Path, stage: StageConfig, restart: int | None = None) -> Path:
+    """<run>/<stage>, or <run>/<stage>/restart_<r> for one of its restarts."""
+    return run_dir / stage.name if restart is None else run_dir / stage.name / f"restart_{restart}"
+
+
+def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | None = None, resume: bool = True,
+                  restart: int | None = None):
+    """(trainer, state, meta) of a stage (or of one of its restarts): restored from its latest
+    checkpoint, or fresh."""
     stage = cfg.stages[index]
     net_cfg = net_config(cfg, stage)
     trainer = trainer or make_train(stage, net_cfg)
-    key = stage_key(cfg, index)
+    key = restart_key(cfg, index, restart or 0)
     k_init, k_params = jax.random.split(key)
     frozen = tuple(stage.freeze)
-    ckpt = ckpt_lib.StageCheckpointer(run_dir / stage.name)
+    ckpt = ckpt_lib.StageCheckpointer(stage_directory(run_dir, stage, restart))
     if resume and ckpt.latest_step() is not None:
         params_like = param_shapes(net_cfg)
         like = jax.eval_shape(trainer.init, k_init, params_like, trainable_mask(params_like, frozen))
@@ -337,12 +354,15 @@ class BestParams:
 
 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
-              trainer: Trainer | None = None) -> dict:
+              trainer: Trainer | None = None, restart: int | None = None) -> dict:
+    """Trains, selects and evaluates one stage (or, with `restart`, one of its restarts, in
+    its own directory with its own training key; see run_restarts)."""
     stage = cfg.stages[index]
-    stage_dir = run_dir / stage.name
+    stage_dir = stage_directory(run_dir, stage, restart)
     stage_dir.mkdir(parents=True, exist_ok=True)
+    label = stage.name if restart is None else f"{stage.name}/restart_{restart}"
     t_start = time.time()
-    trainer, state, meta, ckpt = prepare_stage(run_dir, cfg, index, trainer)
+    trainer, state, meta, ckpt = prepare_stage(run_dir, cfg, index, trainer, restart=restart)
     iteration = int(meta["iteration"])
     wall_before, train_before = float(meta["wall_s"]), float(meta.get("train_s", 0.0))
     logger = StageLogger(stage_dir, stage, iteration if iteration > 0 else None, cfg.tensorboard)
@@ -369,7 +389,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         from tqdm import tqdm
 
         bar = tqdm(total=total_env_steps, initial=iteration * n_envs, unit="env-step", unit_scale=True,
-                   desc=f"[{index + 1}/{len(cfg.stages)}] {stage.name}", dynamic_ncols=True, mininterval=1.0)
+                   desc=f"[{index + 1}/{len(cfg.stages)}] {label}", dynamic_ncols=True, mininterval=1.0)
     interrupted = False
     try:
         while iteration < stage.iterations:
@@ -392,7 +412,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                                  "loss": f"{loss:.3g}", "eps_done": logger.episodes_total}, refresh=False)
                 bar.update(stage.chunk_iterations * n_envs)
             else:
-                print(f"[{stage.name}] iteration {iteration}/{stage.iterations} ({iteration * n_envs} env steps): "
+                print(f"[{label}] iteration {iteration}/{stage.iterations} ({iteration * n_envs} env steps): "
                       f"{stage.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
                       f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
             if stage.eval_every and iteration % stage.eval_every == 0 and iteration < stage.iterations \
@@ -400,7 +420,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
                 logger.evaluation(iteration, summary, split="val")
                 kept = best is not None and best.offer(iteration, summary, state.params)
-                msg = (f"[{stage.name}] iteration {iteration}: greedy validation success {summary['success_rate']:.2f} "
+                msg = (f"[{label}] iteration {iteration}: greedy validation success {summary['success_rate']:.2f} "
                        f"over {summary['episodes']} episodes" + (" (best so far: kept)" if kept else ""))
                 if bar is not None:
                     bar.write(msg)
@@ -417,9 +437,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             bar.close()
     if interrupted:
         logger.close()
-        print(f"[train] saved {stage.name} at iteration {iteration}; continue with --resume {run_dir}",
+        print(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}",
               file=sys.stderr, flush=True)
-        return {"stage": stage.name, "interrupted": True, "iteration": iteration}
+        return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
     if best is not None:  # the last parameters compete too, on the same validation episodes
         _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
@@ -430,12 +450,13 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.params)))
             state = state.replace(params=chosen, target_params=chosen)
             save(iteration)  # the stage's result (what later stages load) holds the selected parameters
-        print(f"[{stage.name}] select_best: parameters of iteration {selected['iteration']} "
+        print(f"[{label}] select_best: parameters of iteration {selected['iteration']} "
               f"(validation success {selected['success_rate']:.2f})", file=sys.stderr, flush=True)
     if ckpt.latest_step() != iteration:
         save(iteration)
     result = {
         "stage": stage.name,
+        **({} if restart is None else {"restart": restart}),
         "scenario": stage.scenario,
         "modalities": list(stage.modalities),
         "iterations": iteration,
@@ -477,7 +498,12 @@ def _json(obj) -> str:
 
 
 def describe(result: dict) -> str:
-    s = (f"{result['stage']}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps, "
+    name = result["stage"]
+    if "restarts" in result:
+        name += f" (restart {result['restart']} of {len(result['restarts'])} kept; times are for all)"
+    elif result.get("restart") is not None:
+        name += f"/restart_{result['restart']}"
+    s = (f"{name}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps, "
          f"{result['env_steps_per_s']:.0f} env-steps/s overall"
          + (f", {result['steady_env_steps_per_s']:.0f} after the first chunk" if result.get('steady_env_steps_per_s') else ""))
     if "eval" in result:
@@ -486,6 +512,61 @@ def describe(result: dict) -> str:
               f"(bar {result['success_bar']:.0%}), collision {e['collision_rate']:.1%}, "
               f"overturn {e['overturn_rate']:.1%}, timeout {e['timeout_rate']:.1%}")
     return s
+
+
+def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
+                 trainer: Trainer | None = None) -> dict:
+    """A stage with `restarts` = K > 1: K independent runs from the same start (the same
+    loaded modules), each with its own training key (`restart_key`), in
+    <stage>/restart_<r>/. They share the validation and the test episodes, and the restart
+    whose kept parameters scored best on validation (select_best's order: success rate, then
+    mean return; the lower index on a tie) becomes the stage's result: its files are copied
+    up into <stage>/, which later stages load, and <stage>/done.json (written last) lists
+    every restart. Its wall_s and env_steps count all K runs. Each restart resumes on its
+    own, and a finished one is not rerun."""
+    stage = cfg.stages[index]
+    trainer = trainer or make_train(stage, net_config(cfg, stage))  # one compile for every restart
+    results = []
+    for r in range(stage.restarts):
+        done = stage_directory(run_dir, stage, r) / "done.json"
+        if done.exists():
+            results.append(json.loads(done.read_text()))
+            continue
+        result = run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r)
+        if result.get("interrupted"):
+            return result
+        print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
+        results.append(json.loads(done.read_text()))  # as a resumed run reads it (NaN -> null)
+        if stop.requested:
+            return {"stage": stage.name, "interrupted": True, "restart": r}
+    score = [(res["selected"]["success_rate"], res["selected"]["episode_return_mean"], -r)
+             for r, res in enumerate(results)]
+    best = max(range(len(results)), key=lambda r: score[r])
+    stage_dir = stage_directory(run_dir, stage)
+    for item in stage_directory(run_dir, stage, best).iterdir():
+        if item.name == "done.json":
+            continue
+        target = stage_dir / item.name
+        if item.is_dir():
+            shutil.copytree(item, target, dirs_exist_ok=True)
+        else:
+            shutil.copy2(item, target)
+    out = dict(results[best])
+    out.pop("restart")
+    out.update({
+        "restart": best,
+        "restarts": [{"restart": r, "selected": res["selected"], "test_success_rate": res["eval"]["success_rate"],
+                      "wall_s": res["wall_s"]} for r, res in enumerate(results)],
+        "wall_s": sum(res["wall_s"] for res in results),
+        "train_s": sum(res["train_s"] for res in results),
+        "env_steps_all_restarts": sum(res["env_steps"] for res in results),
+    })
+    print(f"[{stage.name}] restarts: restart {best} kept (validation success "
+          + ", ".join(f"{res['selected']['success_rate']:.2f}" for res in results) + ")", file=sys.stderr, flush=True)
+    tmp = stage_dir / "done.json.tmp"
+    tmp.write_text(_json(out))
+    os.replace(tmp, stage_dir / "done.json")
+    return out
 
 
 # ---------------------------------------------------------------- the whole run
@@ -503,7 +584,10 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
             if done.exists():
                 results[stage.name] = json.loads(done.read_text())
                 continue
-            result = run_stage(run_dir, cfg, i, stop, progress)
+            if stage.restarts > 1:
+                result = run_restarts(run_dir, cfg, i, stop, progress)
+            else:
+                result = run_stage(run_dir, cfg, i, stop, progress)
             if result.get("interrupted"):
                 summary_path.write_text(_json({"run_dir": str(run_dir), "stages": results,
                                                 "interrupted_in": stage.name}))
