@@ -250,6 +250,12 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     again = summarize(evaluate_policy(trainer.env, trainer.net, ckpt_lib.load_params(run_dir / "a"), eval_key(cfg, 0), 3))
     np.testing.assert_allclose(again["success_rate"], subs[best]["eval"]["success_rate"])
     np.testing.assert_allclose(again["episode_return_mean"], subs[best]["eval"]["episode_return_mean"], rtol=1e-5)
+    # resume: finished restarts are not rerun; the choice and the copy are made again
+    (run_dir / "a" / "done.json").unlink()
+    stamps = [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
+    assert json.loads(json.dumps(run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer))) \
+        == json.loads((run_dir / "a" / "done.json").read_text()) == json.loads(json.dumps(result))
+    assert stamps == [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
 
 
 # ---------------------------------------------------------------- config errors (no compile)
