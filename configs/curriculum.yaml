@@ -19,7 +19,14 @@
 # Restarts (stage 3; our addition): because that spread is larger than any setting's effect,
 # stage 3 trains twice from the same stage-1 modules with two training keys (restart 0 is the
 # stage's own key) and keeps the restart with the better validation score; both use the same
-# validation and test episodes. Stage 2 runs 2000 iterations, not 3000, to pay for it.
+# validation and test episodes.
+#
+# Validation every 250 iterations in stage 3 (500 elsewhere): its greedy success swings within
+# 250 iterations (0.75 -> 0.04), so a finer grid finds the peaks. The same training (stage key)
+# kept 0.55 validation / 0.52 test with evaluations every 500 iterations, and 0.80 / 0.81 with
+# every 250; its two other keys gave 0.77 / 0.79 and 0.78 / 0.82 (README). The best came by
+# iteration 4250 in all three, so stage 3 stops at 4500. Stage 2 stops at 1500, where its best
+# validation came in every run (the run is deterministic: the same parameters are kept).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -55,7 +62,7 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}   # policy: warm start (see the header)
     freeze: [pose]
-    iterations: 2000            # 64k env steps (its best validation came at 1500 in three runs)
+    iterations: 1500            # 48k env steps (its best validation came at 1500 in every run)
     batch_size: 32              # Table III
     updates_per_iteration: 2    # replay ratio 2 x 32 / 32 = 2
     buffer_size: 50000          # ~5 kB per transition (50 x 50 float16 depth): 0.25 GB
@@ -67,8 +74,9 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, policy: stage1_pose}
     freeze: [pose]
-    iterations: 5000            # 160k env steps per restart: this stage is cheap (no camera)
+    iterations: 4500            # 144k env steps per restart: this stage is cheap (no camera)
     restarts: 2                 # two runs, the better on validation kept (see the header)
+    eval_every: 250             # the greedy policy swings faster than every 500 (see the header)
     batch_size: 32
     updates_per_iteration: 2
     gamma: 0.97                 # rough terrain: a 33-step horizon, not 10 (see the header)

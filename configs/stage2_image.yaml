@@ -14,7 +14,7 @@ stages:
     load: {pose: runs/stage1_pose-latest/stage1_pose}
     freeze: [pose]
     num_envs: 32
-    iterations: 2000
+    iterations: 1500            # its best validation came at 1500 in every run (curriculum.yaml)
     chunk_iterations: 250
     batch_size: 32              # Table III: 32 with the image and point modalities
     updates_per_iteration: 2

@@ -13,7 +13,7 @@ stages:
     load: {pose: runs/stage1_pose-latest/stage1_pose}
     freeze: [pose]
     num_envs: 32
-    iterations: 5000
+    iterations: 4500
     chunk_iterations: 250
     batch_size: 32
     updates_per_iteration: 2
@@ -26,7 +26,7 @@ stages:
     buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
     eval_episodes: 100
     checkpoint_every: 500
-    eval_every: 500             # validation evaluations; select_best keeps the best
+    eval_every: 250             # validation evaluations; select_best keeps the best (curriculum.yaml)
     select_best: true
     restarts: 2                 # two training keys, the better on validation kept (curriculum.yaml)
     success_bar: 0.85
