@@ -27,6 +27,13 @@
 # every 250; its two other keys gave 0.77 / 0.79 and 0.78 / 0.82 (README). The best came by
 # iteration 4250 in all three, so stage 3 stops at 4500. Stage 2 stops at 1500, where its best
 # validation came in every run (the run is deterministic: the same parameters are kept).
+#
+# Screens (stages 3 and 4; our addition): before each validation, 20 separate screening
+# episodes; the 100-episode validation runs only when the screen's success is within 0.2 of
+# the best validation so far. Most evaluations are far below the best (stage 3: 0.0-0.4
+# against a best of 0.66-0.80), so most validations are skipped, and the time saved pays for
+# stage 4's second restart. A skipped evaluation is one that scored 0.2 under the best on its
+# screen, so the kept parameters are the same in the runs we checked (README).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -77,6 +84,8 @@ stages:
     iterations: 4500            # 144k env steps per restart: this stage is cheap (no camera)
     restarts: 2                 # two runs, the better on validation kept (see the header)
     eval_every: 250             # the greedy policy swings faster than every 500 (see the header)
+    screen_episodes: 20         # a 20-episode screen first; validation only near the best (header)
+    screen_margin: 0.2
     batch_size: 32
     updates_per_iteration: 2
     gamma: 0.97                 # rough terrain: a 33-step horizon, not 10 (see the header)
@@ -91,7 +100,10 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
     freeze: [pose, image, point]
-    iterations: 4000            # 128k env steps
+    iterations: 4000            # 128k env steps per restart
+    restarts: 2                 # as stage 3; affordable with the screens
+    screen_episodes: 20
+    screen_margin: 0.2
     batch_size: 32
     updates_per_iteration: 2
     gamma: 0.97                 # as stage 3

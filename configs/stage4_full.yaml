@@ -33,4 +33,7 @@ stages:
     checkpoint_every: 500
     eval_every: 500             # validation evaluations; select_best keeps the best
     select_best: true
+    restarts: 2                 # two training keys, the better on validation kept (curriculum.yaml)
+    screen_episodes: 20         # a screen before each validation (curriculum.yaml)
+    screen_margin: 0.2
     success_bar: 0.90

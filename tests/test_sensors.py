@@ -267,8 +267,9 @@ def _surface_residual(pt, obs):
     return best
 
 
-def test_points_on_surface_and_in_box():
-    cfg = PointConfig(map_noise=0.0, n_outliers=0)
+@pytest.mark.parametrize("box_forward", [0.0, 1.5])
+def test_points_on_surface_and_in_box(box_forward):
+    cfg = PointConfig(map_noise=0.0, n_outliers=0, box_forward=box_forward)
     worlds = _worlds((41, 42), tilt=10.0)
     f = jax.jit(jax.vmap(lambda *a: local_points(cfg, *a)))
     pts, mask = f(*worlds, jax.random.split(jax.random.PRNGKey(0), 2))
@@ -280,7 +281,11 @@ def test_points_on_surface_and_in_box():
         m, d = oracle.mujoco_world(hf, obs, pos, R)
         P = np.asarray(pts[i])[np.asarray(mask[i])]
         assert len(P) == cfg.n_points
-        assert np.all(np.abs(P) <= np.array(cfg.box) + 1e-5)  # inside the crop box (vehicle frame)
+        centre = np.array([box_forward, 0.0, 0.0])
+        assert np.all(np.abs(P - centre) <= np.array(cfg.box) + 1e-5)  # inside the crop box (vehicle frame)
+        # the box (and so the lattice) covers 2.5 + box_forward metres ahead, 2.5 - box_forward behind
+        ahead = np.mean(P[:, 0] > 0)
+        np.testing.assert_allclose(ahead, (2.5 + box_forward) / 5.0, atol=0.12)
         W = P @ np.asarray(R).T + np.asarray(pos)  # back to the world
         # straight down from above each point: the first surface is the point itself for terrain
         # and obstacle-top points; side-wall points lie on their solid's surface
@@ -335,6 +340,16 @@ def test_sor_removes_injected_outliers():
     lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
     Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
     assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
+    # ... also with the box moved ahead (box_forward): its lattice cells move with it
+    cfg = PointConfig(n_outliers=16, box_forward=1.5)
+    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+    Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
+    assert np.all(np.abs(np.asarray(Pc)[np.asarray(ok)] - [1.5, 0, 0]) <= np.array(cfg.box) + 1e-5)
+    i, j = (np.asarray(a)[: cfg.grid**2] for a in PT.lattice_coords(cfg, Pc, R))
+    assert np.mean((i == np.tile(np.arange(cfg.grid), cfg.grid)) & (j == np.repeat(np.arange(cfg.grid), cfg.grid))) > 0.9
+    assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
+    with pytest.raises(ValueError, match="box_forward"):
+        PointConfig(box_forward=3.0)
 
 
 def test_points_pits_below_obstacles_above_wheel_plane():

@@ -208,6 +208,45 @@ def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
     np.testing.assert_allclose((again["success_rate"], again["episode_return_mean"]), top, rtol=1e-5)
 
 
+def test_should_validate_follows_the_screen():
+    from types import SimpleNamespace
+
+    from terranav_jax.train.run import should_validate
+
+    stage = SimpleNamespace(screen_margin=0.15)
+    best = SimpleNamespace(info={"success_rate": 0.8})
+    assert should_validate(stage, best, None)  # no screening: always
+    assert should_validate(stage, SimpleNamespace(info=None), {"success_rate": 0.0})  # nothing kept yet
+    assert should_validate(stage, None, {"success_rate": 0.0})
+    assert should_validate(stage, best, {"success_rate": 0.65})  # at best - margin
+    assert not should_validate(stage, best, {"success_rate": 0.6})
+
+
+def test_screening_decides_the_validations(tiny, tmp_path):
+    """screen_episodes: a screen on its own episodes before every validation during training;
+    the validation runs only when the screen is within screen_margin of the best so far."""
+    from terranav_jax.train.run import screen_key, validation_key
+
+    _, trainer = tiny
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True,
+                      screen_episodes=2, screen_margin=0.0)
+    run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    with (tmp_path / "run" / "a" / "evals.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    screens = [r for r in rows if r["split"] == "screen"]
+    assert [int(r["iteration"]) for r in screens] == [CHUNK, 2 * CHUNK]  # not the after-loop validation
+    best = None
+    for it in (CHUNK, 2 * CHUNK):
+        scr = next(float(r["success_rate"]) for r in screens if int(r["iteration"]) == it)
+        val = [float(r["success_rate"]) for r in rows if r["split"] == "val" and int(r["iteration"]) == it]
+        assert len(val) == int(best is None or scr >= best)  # margin 0
+        if val:
+            best = val[0] if best is None else max(best, val[0])
+    assert [int(r["iteration"]) for r in rows if r["split"] == "val"][-1] == 3 * CHUNK  # the last always competes
+    # the screen's episodes are their own: a screen repeats on its key, not the validation's
+    assert not np.array_equal(np.asarray(screen_key(cfg, 0)), np.asarray(validation_key(cfg, 0)))
+
+
 def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     """restarts: K runs with their own keys in <stage>/restart_<r>/, all on the same validation
     and test episodes; the best on validation is copied up as the stage's result. Restart 0
@@ -296,6 +335,12 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["restarts=0"])
     with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
         load_config(STAGE1, ["restarts=2"])
+    with pytest.raises(ConfigError, match=r"screen_episodes: .*need select_best"):
+        load_config(STAGE1, ["screen_episodes=20"])
+    with pytest.raises(ConfigError, match=r"screen_episodes: a screen must be smaller than a validation"):
+        load_config(STAGE1, ["select_best=true", "eval_every=500", "screen_episodes=100"])
+    with pytest.raises(ConfigError, match=r"screen_margin: must be in \[0, 1\]"):
+        load_config(STAGE1, ["screen_margin=2"])
 
 
 def test_linear_lr_schedule_falls_to_lr_end():
@@ -362,6 +407,8 @@ def test_shipped_sensor_configs_validate():
     assert stage_env_config(cfg.stages[1]).sensors.points is None  # stage 2 computes no point cloud
     with pytest.raises(ConfigError, match=r"sensors\.depth\.hieght"):
         load_config(CONFIG_DIR / "stage2_image.yaml", ["sensors.depth.hieght=10"], check_sources=False)
+    with pytest.raises(ConfigError, match=r"sensors\.points: PointConfig\.box_forward must be in"):
+        load_config(CONFIG_DIR / "stage3_point.yaml", ["sensors.points.box_forward=4"], check_sources=False)
     non = load_config(CONFIG_DIR / "nonseparated.yaml", check_sources=False)
     assert non.stages[0].freeze == () and non.stages[0].load == {} and non.stages[0].scenario == "rugged_obstacle"
 

@@ -104,6 +104,14 @@ class StageConfig:
     # evaluation, which runs on the separate test episodes. DQN's greedy success oscillates
     # from chunk to chunk; this keeps the peak instead of wherever the last chunk landed.
     select_best: bool = False
+    # Screening (our addition, for select_best): each validation evaluation first runs the
+    # greedy policy on `screen_episodes` separate SCREENING episodes (their own key), and the
+    # full validation runs only when the screen's success rate is at least the best validation
+    # success so far minus `screen_margin`. A screen costs ~screen_episodes / eval_episodes of
+    # a validation, so a finer eval_every grid (more candidates) costs about the same time.
+    # 0 = no screen: every evaluation is a full validation.
+    screen_episodes: int = 0
+    screen_margin: float = 0.15
     checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
     # Restarts (our addition): train the stage this many times from the same start with
     # different training keys and keep the restart whose select_best parameters scored best
@@ -494,7 +502,7 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                     "buffer_size", "target_period", "update_every"):
             _positive(f"{p}.{key}", getattr(st, key))
         for key in ("resets_per_step", "learning_starts", "eval_episodes", "eval_every", "checkpoint_every",
-                    "max_grad_norm", "eps_decay", "reward_scale"):
+                    "max_grad_norm", "eps_decay", "reward_scale", "screen_episodes"):
             _positive(f"{p}.{key}", getattr(st, key), allow_zero=True)
         if st.resets_per_step > st.num_envs:
             raise ConfigError(f"{p}.resets_per_step: at most num_envs ({st.num_envs}), got {st.resets_per_step}")
@@ -502,6 +510,14 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
             raise ConfigError(f"{p}.select_best: needs eval_every > 0 and eval_episodes > 0 (the validation "
                               f"evaluations it selects from), got eval_every={st.eval_every}, "
                               f"eval_episodes={st.eval_episodes}")
+        if st.screen_episodes and not st.select_best:
+            raise ConfigError(f"{p}.screen_episodes: screens decide which validation evaluations run, so "
+                              f"they need select_best: true, got screen_episodes={st.screen_episodes}")
+        if st.screen_episodes >= st.eval_episodes > 0:
+            raise ConfigError(f"{p}.screen_episodes: a screen must be smaller than a validation "
+                              f"(eval_episodes = {st.eval_episodes}), got {st.screen_episodes}")
+        if not 0.0 <= st.screen_margin <= 1.0:
+            raise ConfigError(f"{p}.screen_margin: must be in [0, 1], got {st.screen_margin}")
         for key in ("iterations", "eval_every", "checkpoint_every"):
             if getattr(st, key) % st.chunk_iterations:
                 raise ConfigError(f"{p}.{key}: must be a multiple of chunk_iterations ({st.chunk_iterations}), "

@@ -6,7 +6,8 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
   summary.json                per stage: wall time, env steps, env-steps/s, greedy eval
   <stage>/episodes.csv        one row per finished training episode
   <stage>/iterations.csv      one row per iteration (vectorised env step)
-  <stage>/evals.csv           one row per greedy evaluation (split: val during training, test at the end)
+  <stage>/evals.csv           one row per greedy evaluation (split: val during training, screen for
+                              screen_episodes, test at the end)
   <stage>/best/               select_best: the best validation parameters so far (orbax) + best.json
   <stage>/eval_final.json     the final greedy evaluation (summary + per-episode records)
   <stage>/done.json           written when the stage is complete (resume skips it)
@@ -299,6 +300,18 @@ def validation_key(cfg: RunConfig, index: int):
     return jax.random.fold_in(stage_key(cfg, index), 20_000)
 
 
+def screen_key(cfg: RunConfig, index: int):
+    """The screening episodes of `screen_episodes` (neither validation nor test worlds)."""
+    return jax.random.fold_in(stage_key(cfg, index), 40_000)
+
+
+def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict | None) -> bool:
+    """Whether a full validation runs after this screen (always without screening)."""
+    if screen is None or best is None or best.info is None:
+        return True
+    return screen["success_rate"] >= best.info["success_rate"] - stage.screen_margin - 1e-9
+
+
 class BestParams:
     """select_best: the best validation parameters of a stage, kept atomically in <stage>/best/.
 
@@ -383,6 +396,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
 
     if stage.eval_episodes:  # compile the greedy evaluation in a thread while training runs
         evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.params, eval_key(cfg, index))
+    if stage.screen_episodes and stage.eval_every:
+        evaluator(trainer.env, trainer.net, stage.screen_episodes).compile_async(state.params, screen_key(cfg, index))
 
     bar = None
     if progress:
@@ -417,11 +432,21 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                       f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
             if stage.eval_every and iteration % stage.eval_every == 0 and iteration < stage.iterations \
                     and stage.eval_episodes:
-                _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
-                logger.evaluation(iteration, summary, split="val")
-                kept = best is not None and best.offer(iteration, summary, state.params)
-                msg = (f"[{label}] iteration {iteration}: greedy validation success {summary['success_rate']:.2f} "
-                       f"over {summary['episodes']} episodes" + (" (best so far: kept)" if kept else ""))
+                msg, screen = f"[{label}] iteration {iteration}: greedy", None
+                if stage.screen_episodes:
+                    _, screen = evaluate(stage.screen_episodes, screen_key(cfg, index))
+                    logger.evaluation(iteration, screen, split="screen")
+                    msg += f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes"
+                if should_validate(stage, best, screen):
+                    _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
+                    logger.evaluation(iteration, summary, split="val")
+                    kept = best is not None and best.offer(iteration, summary, state.params)
+                    msg += ("" if screen is None else ",") + (
+                        f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
+                        + (" (best so far: kept)" if kept else ""))
+                else:
+                    msg += (f" (under the best validation {best.info['success_rate']:.2f} minus "
+                            f"{stage.screen_margin:g}: no validation)")
                 if bar is not None:
                     bar.write(msg)
                 else:

@@ -15,8 +15,11 @@ Pipeline for one env (all shapes static; validity masks instead of dynamic sizes
 2. *Map noise and outliers*: every point moves by N(0, map_noise^2) per axis, and
    ``n_outliers`` extra points are drawn uniformly in the crop box (deterministic from the key).
 3. *Crop box*: points are expressed in the VEHICLE frame (chassis frame: x forward, y left,
-   z up, origin at the chassis centre) and kept where |x| <= box[0], |y| <= box[1],
-   |z| <= box[2] (the paper's 5 m x 5 m x 6 m CropBox centred on the vehicle).
+   z up, origin at the chassis centre) and kept where |x - box_forward| <= box[0],
+   |y| <= box[1], |z| <= box[2]: the paper's 5 m x 5 m x 6 m CropBox centred on the vehicle
+   when ``box_forward`` = 0 (the default). ``box_forward`` > 0 moves the box's centre that
+   far ahead along the chassis x axis (our option): the same points then see farther ahead
+   and less behind. The terrain lattice and the outliers move with it.
 4. *Statistical outlier removal* (PCL's StatisticalOutlierRemoval): for each valid point the
    mean distance to its ``sor_k`` nearest valid neighbours; a point is dropped when that exceeds
    mean + ``sor_alpha`` * std over the valid points. The neighbour search uses the lattice
@@ -59,6 +62,7 @@ class PointConfig:
     obstacle_levels: int = 5  # rings per slot
     obstacle_top: int = 3  # top-cap points per slot (centre first)
     box: tuple[float, float, float] = (2.5, 2.5, 3.0)  # half extents (5 x 5 x 6 m)
+    box_forward: float = 0.0  # box centre ahead of the chassis centre, m (0: the paper's)
     map_noise: float = 0.02
     n_outliers: int = 8
     sor_k: int = 4
@@ -97,6 +101,14 @@ class PointConfig:
             raise ValueError("PointConfig obstacle layout counts must be non-negative (ring >= 1)")
         if self.sor_k < 1:
             raise ValueError("PointConfig.sor_k must be >= 1")
+        if not abs(float(self.box_forward)) <= float(self.box[0]):
+            raise ValueError(f"PointConfig.box_forward must be in [-box[0], box[0]] = "
+                             f"[{-self.box[0]}, {self.box[0]}] (the vehicle stays in its box), got {self.box_forward}")
+
+    @property
+    def box_centre(self) -> np.ndarray:
+        """The crop box's centre in the vehicle frame, (3,) float32."""
+        return np.array([self.box_forward, 0.0, 0.0], np.float32)
 
 
 # ----------------------------------------------------------------------------- candidates
@@ -159,7 +171,7 @@ def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
     inv = jax.lax.rsqrt(jnp.maximum(hx * hx + hy * hy, 1e-12))
     hx, hy = hx * inv, hy * inv
     g = (np.arange(cfg.grid, dtype=np.float32) + 0.5) / cfg.grid * 2.0 - 1.0
-    U, V = np.meshgrid(g * cfg.box[0], g * cfg.box[1])
+    U, V = np.meshgrid(g * cfg.box[0] + cfg.box_forward, g * cfg.box[1])
     U, V = jnp.asarray(U.ravel()), jnp.asarray(V.ravel())
     wx = pos[0] + hx * U - hy * V
     wy = pos[1] + hy * U + hx * V
@@ -170,7 +182,8 @@ def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
     if obstacles is not None:
         t_ok = t_ok & ~inside_obstacles(obstacles, wx, wy, wz, margin=0.02)
         oks = [t_ok]
-        op, o_ok = obstacle_surface_points(cfg, obstacles, nearest_slots(cfg, obstacles, pos))
+        centre_xy = pos[:2] + cfg.box_forward * jnp.stack([hx, hy])  # slots nearest the box
+        op, o_ok = obstacle_surface_points(cfg, obstacles, nearest_slots(cfg, obstacles, centre_xy))
         o_ok = o_ok & (op[:, 2] >= terrain_height(hf, op[:, 0], op[:, 1]) - 0.02)
         pts.append(op)
         oks.append(o_ok)
@@ -183,10 +196,10 @@ def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
     Pv = jnp.stack([d[:, 0] * R[0, k] + d[:, 1] * R[1, k] + d[:, 2] * R[2, k] for k in range(3)], -1)
     if cfg.n_outliers > 0:
         box = jnp.asarray(cfg.box, jnp.float32)
-        out = jax.random.uniform(k_out, (cfg.n_outliers, 3), jnp.float32, -1.0, 1.0) * box
+        out = jax.random.uniform(k_out, (cfg.n_outliers, 3), jnp.float32, -1.0, 1.0) * box + cfg.box_centre
         Pv = jnp.concatenate([Pv, out], 0)
         ok = jnp.concatenate([ok, jnp.ones(cfg.n_outliers, bool)], 0)
-    inbox = jnp.all(jnp.abs(Pv) <= jnp.asarray(cfg.box, jnp.float32), -1)
+    inbox = jnp.all(jnp.abs(Pv - cfg.box_centre) <= jnp.asarray(cfg.box, jnp.float32), -1)
     return Pv, ok & inbox
 
 
@@ -268,7 +281,7 @@ def lattice_coords(cfg: PointConfig, P, chassis_xmat):
     u = hx * wx + hy * wy
     v = -hy * wx + hx * wy
     G = cfg.grid
-    i = jnp.round((u / cfg.box[0] + 1.0) * 0.5 * G - 0.5).astype(jnp.int32)
+    i = jnp.round(((u - cfg.box_forward) / cfg.box[0] + 1.0) * 0.5 * G - 0.5).astype(jnp.int32)
     j = jnp.round((v / cfg.box[1] + 1.0) * 0.5 * G - 0.5).astype(jnp.int32)
     return i, j
 
