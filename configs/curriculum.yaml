@@ -31,9 +31,12 @@
 # Screens (stages 3 and 4; our addition): before each validation, 20 separate screening
 # episodes; the 100-episode validation runs only when the screen's success is within 0.2 of
 # the best validation so far. Most evaluations are far below the best (stage 3: 0.0-0.4
-# against a best of 0.66-0.80), so most validations are skipped, and the time saved pays for
-# stage 4's second restart. A skipped evaluation is one that scored 0.2 under the best on its
-# screen, so the kept parameters are the same in the runs we checked (README).
+# against a best of 0.66-0.80), so about half of stage 3's validations are skipped: it took
+# 17.4 min instead of 22.6, which pays for part of stage 4's second restart (~15 min; the
+# whole curriculum took 52.1 min, runs/curriculum-20261215-082523). A skipped evaluation is
+# one that scored 0.2 under the best on its screen; stages 3 and 4 kept the same parameters
+# as without screens in that run (README). Stage 4's evaluations score near its best, so its
+# screens skip little.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)

@@ -354,6 +354,19 @@ def test_linear_lr_schedule_falls_to_lr_end():
     assert learning_rate(load_config(STAGE1, []).stages[0]) == 1e-3  # Table III: constant
 
 
+def test_broken_stage_link_is_named(tmp_path):
+    from terranav_jax.train.run import check_stage_paths, run
+
+    cfg = tiny_config(tmp_path)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    check_stage_paths(run_dir, cfg)  # nothing there yet: fine
+    (run_dir / "a").symlink_to(tmp_path / "gone")
+    with pytest.raises(ConfigError, match=r"a: a symlink to .*gone.*, which does not exist"):
+        run(cfg, run_dir, progress=False)  # refused before any stage trains or compiles
+    assert not (tmp_path / "gone").exists()
+
+
 def test_missing_checkpoint_is_named(tmp_path):
     missing = tmp_path / "nothing_here"
     with pytest.raises(ConfigError, match=r"load\.pose: no checkpoint at"):

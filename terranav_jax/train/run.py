@@ -267,6 +267,15 @@ def stage_directory(run_dir: Path, stage: StageConfig, restart: int | None = Non
     return run_dir / stage.name if restart is None else run_dir / stage.name / f"restart_{restart}"
 
 
+def check_stage_paths(run_dir: Path, cfg: RunConfig) -> None:
+    """A stage folder (or the run folder) that is a symlink to nothing cannot be written: say
+    so by name before anything compiles, instead of mkdir's FileExistsError."""
+    for path in [run_dir] + [run_dir / st.name for st in cfg.stages]:
+        if path.is_symlink() and not path.exists():
+            raise ConfigError(f"{path}: a symlink to {os.readlink(path)!r}, which does not exist; "
+                              f"remove the link or point it at the stage's folder")
+
+
 def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | None = None, resume: bool = True,
                   restart: int | None = None):
     """(trainer, state, meta) of a stage (or of one of its restarts): restored from its latest
@@ -599,6 +608,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
     """Runs (or, with an existing run_dir, resumes) every stage in order."""
     run_dir = Path(run_dir) if run_dir is not None else new_run_dir(cfg)
     print(f"[train] run directory: {run_dir}", file=sys.stderr, flush=True)
+    check_stage_paths(run_dir, cfg)
     results = {}
     summary_path = run_dir / "summary.json"
     if summary_path.exists():
