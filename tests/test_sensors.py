@@ -267,9 +267,11 @@ def _surface_residual(pt, obs):
     return best
 
 
-@pytest.mark.parametrize("box_forward", [0.0, 1.5])
-def test_points_on_surface_and_in_box(box_forward):
-    cfg = PointConfig(map_noise=0.0, n_outliers=0, box_forward=box_forward)
+@pytest.mark.parametrize("box_forward,frame", [(0.0, "chassis"), (1.5, "chassis"), (0.0, "heading")])
+def test_points_on_surface_and_in_box(box_forward, frame):
+    """Points map back onto the surface through their frame's pose: the tilted chassis's, or
+    (frame="heading") its yaw alone with z along gravity."""
+    cfg = PointConfig(map_noise=0.0, n_outliers=0, box_forward=box_forward, frame=frame)
     worlds = _worlds((41, 42), tilt=10.0)
     f = jax.jit(jax.vmap(lambda *a: local_points(cfg, *a)))
     pts, mask = f(*worlds, jax.random.split(jax.random.PRNGKey(0), 2))
@@ -280,6 +282,10 @@ def test_points_on_surface_and_in_box(box_forward):
         hf, obs, pos, R = _at(worlds, i)
         m, d = oracle.mujoco_world(hf, obs, pos, R)
         P = np.asarray(pts[i])[np.asarray(mask[i])]
+        if frame == "heading":
+            yaw = np.arctan2(np.asarray(R)[1, 0], np.asarray(R)[0, 0])
+            assert np.degrees(np.arccos(np.asarray(R)[2, 2])) > 2.0  # the chassis is tilted
+            R = np.array([[np.cos(yaw), -np.sin(yaw), 0.0], [np.sin(yaw), np.cos(yaw), 0.0], [0.0, 0.0, 1.0]])
         assert len(P) == cfg.n_points
         centre = np.array([box_forward, 0.0, 0.0])
         assert np.all(np.abs(P - centre) <= np.array(cfg.box) + 1e-5)  # inside the crop box (vehicle frame)
@@ -348,8 +354,20 @@ def test_sor_removes_injected_outliers():
     i, j = (np.asarray(a)[: cfg.grid**2] for a in PT.lattice_coords(cfg, Pc, R))
     assert np.mean((i == np.tile(np.arange(cfg.grid), cfg.grid)) & (j == np.repeat(np.arange(cfg.grid), cfg.grid))) > 0.9
     assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
+    # ... and in the gravity-aligned heading frame (frame="heading": the lattice is built in it)
+    cfg = PointConfig(n_outliers=16, frame="heading")
+    H = PT.heading_matrix(R)
+    np.testing.assert_allclose(np.asarray(H)[2], [0, 0, 1])
+    np.testing.assert_allclose(np.linalg.det(np.asarray(H)), 1.0, rtol=1e-5)
+    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))  # this cfg
+    Pc, ok = map_points_j(cfg, hf, obs, pos, H, jax.random.PRNGKey(2))
+    i, j = (np.asarray(a)[: cfg.grid**2] for a in PT.lattice_coords(cfg, Pc, H))
+    assert np.mean((i == np.tile(np.arange(cfg.grid), cfg.grid)) & (j == np.repeat(np.arange(cfg.grid), cfg.grid))) > 0.9
+    assert np.sum(np.asarray(lat(Pc, ok, H)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
     with pytest.raises(ValueError, match="box_forward"):
         PointConfig(box_forward=3.0)
+    with pytest.raises(ValueError, match="frame must be 'chassis' or 'heading'"):
+        PointConfig(frame="world")
 
 
 def test_points_pits_below_obstacles_above_wheel_plane():

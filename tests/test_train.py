@@ -307,6 +307,19 @@ def test_bad_key_is_named(tmp_path):
         load_config(STAGE1, ["net.lstm_hiden=8"])
 
 
+def test_loaded_encoder_needs_its_sensor_settings():
+    """Stage 4 loads stage 3's point encoder: both must see the same point cloud."""
+    cur = CONFIG_DIR / "curriculum.yaml"
+    with pytest.raises(ConfigError, match=r"stage4_full\)\.load\.point: stage 'stage3_point' trained its 'point' "
+                                          r"encoder on other sensors\.points settings \(frame: 'heading' there"):
+        load_config(cur, ["stages.2.sensors.points.frame=heading"], check_sources=False)
+    both = load_config(cur, ["stages.2.sensors.points.frame=heading", "stages.3.sensors.points.frame=heading"],
+                       check_sources=False)
+    assert both.stages[3].sensors["points"]["frame"] == "heading"
+    with pytest.raises(ConfigError, match=r"load\.image: .* sensors\.depth settings \(noise_std"):
+        load_config(cur, ["stages.3.sensors.depth.noise_std=0.1"], check_sources=False)
+
+
 def test_select_best_needs_validation_evaluations():
     with pytest.raises(ConfigError, match=r"select_best: needs eval_every > 0"):
         load_config(STAGE1, ["select_best=true", "eval_every=0"])

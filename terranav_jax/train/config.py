@@ -455,6 +455,26 @@ def sensor_config(modalities: tuple[str, ...], overrides: dict):
     return cfg
 
 
+def _check_same_sensor(cfg: RunConfig, stage: StageConfig, source: StageConfig, module: str, path: str) -> None:
+    """A loaded encoder must see what it was trained on: the stage and the stage it loads
+    `module` from must resolve the same settings for that module's sensor (e.g. the point
+    cloud's `frame` or `box_forward`). Batching knobs (`*_chunk`) may differ."""
+    name = SENSOR_OF[module]
+
+    def settings(st):
+        resolved = resolve_sensors(cfg, st)
+        sub = dict(resolved.get(name) or {})
+        return {"preset": resolved.get("preset", cfg.net_preset),
+                **{k: v for k, v in sub.items() if not str(k).endswith("chunk")}}
+
+    mine, theirs = settings(stage), settings(source)
+    if mine != theirs:
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "(default)") != theirs.get(k, "(default)"))
+        shown = ", ".join(f"{k}: {theirs.get(k, '(default)')!r} there, {mine.get(k, '(default)')!r} here" for k in diff)
+        raise ConfigError(f"{path}: stage {source.name!r} trained its {module!r} encoder on other "
+                          f"sensors.{name} settings ({shown}); give both stages the same sensors.{name}")
+
+
 def stage_dir_has_checkpoint(path: Path) -> bool:
     ckpt = path / "checkpoints"
     return ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())
@@ -593,6 +613,8 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                 if m != "policy" and m not in cfg.stages[j].modalities:
                     raise ConfigError(f"{p}.load.{m}: stage {src!r} has no {m!r} module "
                                       f"(its modalities: {list(cfg.stages[j].modalities)})")
+                if m in SENSOR_OF:
+                    _check_same_sensor(cfg, st, cfg.stages[j], m, f"{p}.load.{m}")
             elif check_sources:
                 path = Path(src)
                 if not stage_dir_has_checkpoint(path):

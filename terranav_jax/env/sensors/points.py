@@ -14,8 +14,10 @@ Pipeline for one env (all shapes static; validity masks instead of dynamic sizes
    Slots farther away cannot reach the crop box in practice and cost nothing.
 2. *Map noise and outliers*: every point moves by N(0, map_noise^2) per axis, and
    ``n_outliers`` extra points are drawn uniformly in the crop box (deterministic from the key).
-3. *Crop box*: points are expressed in the VEHICLE frame (chassis frame: x forward, y left,
-   z up, origin at the chassis centre) and kept where |x - box_forward| <= box[0],
+3. *Crop box*: points are expressed in the VEHICLE frame (``frame="chassis"``, the default:
+   x forward, y left, z up, origin at the chassis centre; or ``frame="heading"``, our option:
+   the same origin and heading but gravity aligned, z up against gravity, so the vehicle's own
+   roll and pitch show in the cloud, see `PointConfig.frame`) and kept where |x - box_forward| <= box[0],
    |y| <= box[1], |z| <= box[2]: the paper's 5 m x 5 m x 6 m CropBox centred on the vehicle
    when ``box_forward`` = 0 (the default). ``box_forward`` > 0 moves the box's centre that
    far ahead along the chassis x axis (our option): the same points then see farther ahead
@@ -63,6 +65,13 @@ class PointConfig:
     obstacle_top: int = 3  # top-cap points per slot (centre first)
     box: tuple[float, float, float] = (2.5, 2.5, 3.0)  # half extents (5 x 5 x 6 m)
     box_forward: float = 0.0  # box centre ahead of the chassis centre, m (0: the paper's)
+    # The frame the points are expressed (and cropped) in, origin at the chassis centre in both:
+    # "chassis" (x forward, y left, z up of the tilted chassis) or "heading" (yaw only, gravity
+    # aligned). Our reading of the paper is open here: its points come from a gravity-aligned
+    # A-LOAM map, cropped around the vehicle. In the chassis frame the ground under a vehicle on
+    # a 15 degree slope looks level, so the cloud cannot tell the slope (and the tilt penalty
+    # and overturns that follow) from flat ground; in the heading frame it can.
+    frame: str = "chassis"
     map_noise: float = 0.02
     n_outliers: int = 8
     sor_k: int = 4
@@ -101,6 +110,8 @@ class PointConfig:
             raise ValueError("PointConfig obstacle layout counts must be non-negative (ring >= 1)")
         if self.sor_k < 1:
             raise ValueError("PointConfig.sor_k must be >= 1")
+        if self.frame not in ("chassis", "heading"):
+            raise ValueError(f"PointConfig.frame must be 'chassis' or 'heading', got {self.frame!r}")
         if not abs(float(self.box_forward)) <= float(self.box[0]):
             raise ValueError(f"PointConfig.box_forward must be in [-box[0], box[0]] = "
                              f"[{-self.box[0]}, {self.box[0]}] (the vehicle stays in its box), got {self.box_forward}")
@@ -323,8 +334,20 @@ def _stage_fps(cfg, P, keep):
 _FNS: dict = {}
 
 
+def heading_matrix(chassis_xmat):
+    """World-from-heading rotation (3, 3): the chassis's yaw only, z along world z."""
+    R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+    inv = jax.lax.rsqrt(jnp.maximum(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0], 1e-12))
+    c, s = R[0, 0] * inv, R[1, 0] * inv
+    zero, one = jnp.zeros_like(c), jnp.ones_like(c)
+    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]), jnp.stack([zero, zero, one])])
+
+
 def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
     """P_C of one env: (points (n_points, 3) float32 in the vehicle frame, mask (n_points,) bool).
+
+    The vehicle frame is the chassis's, or with ``cfg.frame == "heading"`` its gravity-aligned
+    heading frame (`heading_matrix`); everything downstream (crop box, lattice) works in it.
 
     Jittable; under `jax.vmap` the map + SOR stage walks the batch in chunks of
     ``cfg.env_chunk`` envs and the FPS loop in chunks of ``cfg.fps_chunk`` (cache-sized).
@@ -334,4 +357,7 @@ def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key
         fn = _FNS[cfg] = staged_vmap(
             [(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk), (lambda *a: _stage_fps(cfg, *a), cfg.fps_chunk)]
         )
-    return fn(hf, obstacles, jnp.asarray(chassis_pos, jnp.float32), jnp.asarray(chassis_xmat, jnp.float32), key)
+    xmat = jnp.asarray(chassis_xmat, jnp.float32)
+    if cfg.frame == "heading":
+        xmat = heading_matrix(xmat).reshape(xmat.shape)
+    return fn(hf, obstacles, jnp.asarray(chassis_pos, jnp.float32), xmat, key)

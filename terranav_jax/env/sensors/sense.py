@@ -9,7 +9,8 @@ Returned dict (keys present only for enabled modalities):
 
 * ``depth``  (H, W) float32 ray distances (m), `camera.DepthConfig`;
 * ``d_obs``  () float32, `camera.obstacle_distance` of that image (the r_obs / r_col input);
-* ``points`` (N, 3) float32 P_C in the chassis frame, ``points_mask`` (N,) bool;
+* ``points`` (N, 3) float32 P_C in the chassis frame (or the gravity-aligned heading frame,
+  ``PointConfig.frame``), ``points_mask`` (N,) bool;
 * ``laser``  (n_beams,) float32 ranges (m);
 * ``rgb``    (H, W, 3) float32 in [0, 1].
 
