@@ -37,6 +37,14 @@
 # one that scored 0.2 under the best on its screen; stages 3 and 4 kept the same parameters
 # as without screens in that run (README). Stage 4's evaluations score near its best, so its
 # screens skip little.
+#
+# Huber delta 10 (stages 3 and 4; our choice, 1 elsewhere): the learner sees rewards / 10, so
+# the terminal events are TD errors of ~10-100 (overturn -100, collision -200, goal +1000)
+# against ~0.5 per step. With delta 1 the loss is L1 on all of them, and a rare overturn
+# counts no more than a routine step; delta 10 keeps them quadratic up to 10. Stage 3 with
+# delta 10 on its two restart keys: validation 0.84 / 0.75, test 0.87 / 0.65, against 0.80 /
+# 0.77 and 0.81 / 0.79 with delta 1: no better on average, the spread between keys is larger
+# than the effect, but the better restart (kept on validation) is better (README).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -94,6 +102,7 @@ stages:
     gamma: 0.97                 # rough terrain: a 33-step horizon, not 10 (see the header)
     n_step: 3
     r_overturn: -100
+    huber_delta: 10.0           # rare large TD errors (overturns, the goal) keep their weight (header)
     buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
     success_bar: 0.85
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
@@ -112,5 +121,6 @@ stages:
     gamma: 0.97                 # as stage 3
     n_step: 3
     r_overturn: -100
+    huber_delta: 10.0           # as stage 3
     buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
     success_bar: 0.90

@@ -22,6 +22,7 @@ stages:
     gamma: 0.97                 # rough terrain: see configs/curriculum.yaml
     n_step: 3
     r_overturn: -100
+    huber_delta: 10.0           # see configs/curriculum.yaml
     reward_scale: 0.1
     buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
     eval_episodes: 100

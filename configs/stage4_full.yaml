@@ -27,6 +27,7 @@ stages:
     gamma: 0.97                 # rough terrain: see configs/curriculum.yaml
     n_step: 3
     r_overturn: -100
+    huber_delta: 10.0           # see configs/curriculum.yaml
     reward_scale: 0.1
     buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
     eval_episodes: 100
