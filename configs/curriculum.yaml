@@ -44,7 +44,8 @@
 # counts no more than a routine step; delta 10 keeps them quadratic up to 10. Stage 3 with
 # delta 10 on its two restart keys: validation 0.84 / 0.75, test 0.87 / 0.65, against 0.80 /
 # 0.77 and 0.81 / 0.79 with delta 1: no better on average, the spread between keys is larger
-# than the effect, but the better restart (kept on validation) is better (README).
+# than the effect, but the better restart (kept on validation) is better (README). The whole
+# curriculum with it: 97 / 90 / 87 / 83 % in 53.3 min (runs/curriculum-20261216-123141).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
