@@ -46,6 +46,10 @@
 # 0.77 and 0.81 / 0.79 with delta 1: no better on average, the spread between keys is larger
 # than the effect, but the better restart (kept on validation) is better (README). The whole
 # curriculum with it: 97 / 90 / 87 / 83 % in 53.3 min (runs/curriculum-20261216-123141).
+#
+# Stage 4 stops at 4500 iterations (4000 before): in that run its restart 1 kept its last
+# evaluation (0.87 at 4000); resumed exactly and run on, it reached 0.93 validation at 4500
+# (0.87 at 5000), and those parameters scored 90 % on test (README).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -113,7 +117,7 @@ stages:
     r_goal: 1000
     load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
     freeze: [pose, image, point]
-    iterations: 4000            # 128k env steps per restart
+    iterations: 4500            # 144k env steps per restart (restart 1 peaked at 4500: README)
     restarts: 2                 # as stage 3; affordable with the screens
     screen_episodes: 20
     screen_margin: 0.2

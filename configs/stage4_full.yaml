@@ -18,7 +18,7 @@ stages:
       point: runs/stage3_point-latest/stage3_point
     freeze: [pose, image, point]
     num_envs: 32
-    iterations: 4000
+    iterations: 4500            # as configs/curriculum.yaml
     chunk_iterations: 250
     batch_size: 32
     updates_per_iteration: 2
