@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
+from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
 from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
@@ -144,6 +145,7 @@ class UGVEnv:
         self.scenario = scenario
         self.config = config
         self.params: ScenarioParams = to_params(scenario)
+        contact.install()  # one closest-point contact per wheel (contact.py)
         self.mj_model = vehicle.load_model(config.model)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         self._data0 = mjx.put_data(self.mj_model, mujoco.MjData(self.mj_model), impl="jax")
