@@ -1,11 +1,14 @@
-"""Where the point cloud's time goes: its two stages timed apart, per batched env step.
+"""Where the point cloud's time goes: its stages timed apart, per batched env step.
 
     .venv/bin/python benchmarks/points_profile.py [--n 256] [--reps 3] [--preset paper]
 
 Stage 1 is map points + noise/outliers + crop + statistical outlier removal (`_stage_sor`),
-stage 2 farthest-point sampling to n_points (`_stage_fps`, a sequential `fori_loop` of
-n_points steps over all C candidates). Both run under the same chunked vmap as
-`local_points`. Also prints C and the FPS work, n_points * C distance updates per env.
+stage 2 the choice of n_points of the survivors (`_stage_select`: compaction, or the largest
+spacings when more survive). Both run under the same chunked vmap as `local_points`. For
+comparison, in the same run: farthest-point sampling over the same survivors (the paper's
+sampler, `farthest_point_sampling`: a sequential `fori_loop` of n_points steps over all C
+candidates) and the brute-force C x C outlier removal (`sor_mask`). Also prints C, how many
+points survive SOR and how often more than n_points do.
 """
 
 from __future__ import annotations
@@ -17,11 +20,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from benchmarks.sensors_bench import KINDS, _cache, compare  # noqa: E402
 from terranav_jax.env.sensors import PointConfig, local_points  # noqa: E402
 from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
-from terranav_jax.env.sensors.points import _stage_fps, _stage_sor  # noqa: E402
+from terranav_jax.env.sensors import points as PT  # noqa: E402
+from terranav_jax.env.sensors.points import _stage_select, _stage_sor  # noqa: E402
 from terranav_jax.env.sensors.synthetic import random_world  # noqa: E402
 
 
@@ -36,18 +41,33 @@ def main(argv=None):
     keys = jax.random.split(jax.random.PRNGKey(0), args.n)
     hf, obs, pos, R = jax.jit(jax.vmap(random_world))(keys)
     sor = jax.vmap(staged_vmap([(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk)]))
-    fps = jax.vmap(staged_vmap([(lambda *a: _stage_fps(cfg, *a), cfg.fps_chunk)]))
+    select = jax.vmap(staged_vmap([(lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]))
     whole = jax.vmap(lambda *a: local_points(cfg, *a))
     r1 = compare({"map + SOR": sor, "whole local_points": whole}, (hf, obs, pos, R, keys), args.reps)
-    P, keep = jax.jit(sor)(hf, obs, pos, R, keys)
-    r2 = compare({"FPS": fps}, (P, keep), args.reps)
+    P, keep, spacing = jax.jit(sor)(hf, obs, pos, R, keys)
+    r2 = compare({"select n_points": select}, (P, keep, spacing), args.reps)
+
+    def fps_stage(P, keep):
+        idx, n_valid = PT.farthest_point_sampling(P, keep, cfg.n_points)
+        return P[idx], n_valid
+
+    def brute_sor(hf, obs, pos, R, key):
+        P, ok = PT.map_points(cfg, hf, obs, pos, R, key)
+        return PT.sor_mask(cfg, P, ok)
+
+    r3 = compare({"reference: FPS over the survivors": jax.vmap(staged_vmap([(fps_stage, cfg.select_chunk)]))},
+                 (P, keep), args.reps)
+    r4 = compare({"reference: map + brute-force C x C SOR": jax.vmap(staged_vmap([(brute_sor, cfg.env_chunk)]))},
+                 (hf, obs, pos, R, keys), args.reps)
     C = P.shape[1]
+    kept = np.asarray(keep).sum(1)
     print(f"# point cloud profile, preset {args.preset}: N = {args.n}, n_points = {cfg.n_points}, "
-          f"C = {C} candidates, FPS = {cfg.n_points * C:,} distance updates per env; obstacle kinds {KINDS}")
+          f"C = {C} candidates; survivors of SOR per env: mean {kept.mean():.0f}, more than n_points in "
+          f"{np.mean(kept > cfg.n_points):.0%} of the envs; obstacle kinds {KINDS}")
     print("| stage | ms / batch (wall) | ms / batch (CPU) | share of whole (wall) |")
     print("|---|---|---|---|")
     total = r1["whole local_points"]["wall_s"]
-    for name, r in {**r1, **r2}.items():
+    for name, r in {**r1, **r2, **r3, **r4}.items():
         print(f"| {name} | {r['wall_s'] * 1e3:.0f} | {r['cpu_s'] * 1e3:.0f} | {r['wall_s'] / total:.0%} |")
 
 

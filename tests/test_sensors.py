@@ -321,6 +321,92 @@ def test_fps_distinct_and_covering():
     assert int(n2) == 10 and set(np.asarray(idx2)[:10].tolist()) == set(range(10))
 
 
+def test_selection_gives_the_fps_encoder_output_when_few_survive():
+    """At most n_points survivors: compaction gives exactly FPS's set, so a max-pooled PointNet
+    (T-Net included) gives the same features, bit for bit."""
+    from terranav_jax.nets.encoders import PointNetEncoder
+
+    cfg = PointConfig(n_points=512)  # more than the C = 303 candidates: every world
+    net = PointNetEncoder((16, 32, 64), (32, 16), (16, 32, 64))
+    stage = jax.jit(lambda *a: PT._stage_sor(cfg, *a))
+    fps = jax.jit(PT.farthest_point_sampling, static_argnums=2)
+    params = None
+    for seed in range(4):
+        hf, obs, pos, R = random_world(jax.random.PRNGKey(seed))
+        P, keep, scale = stage(hf, obs, pos, R, jax.random.PRNGKey(seed + 9))
+        idx, n = PT.select_points(P, keep, scale, cfg.n_points)
+        f_idx, f_n = fps(P, keep, cfg.n_points)
+        assert int(n) == int(f_n) == int(keep.sum())
+        assert set(np.asarray(idx).tolist()) == set(np.asarray(f_idx).tolist())
+        ours, theirs = P[idx][None], P[f_idx][None]
+        params = params or net.init(jax.random.PRNGKey(0), ours)
+        chex.assert_trees_all_close(net.apply(params, ours), net.apply(params, theirs), atol=0.0, rtol=0.0)
+    # ... and through local_points (the env's entry point)
+    pts, mask = points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(seed + 9))
+    chex.assert_trees_all_close(net.apply(params, pts[None]), net.apply(params, theirs), atol=0.0, rtol=0.0)
+    assert int(mask.sum()) == int(n)
+
+
+def test_selection_when_more_survive_thins_coarse_to_fine():
+    """More survivors than n_points: n distinct survivors, those with the largest sampling
+    scale; every survivor lies within 2.5x FPS's covering radius of a kept point (measured on
+    12 random worlds: 0.19 m against FPS's 0.11 m for the paper preset, 0.60 against 0.48 m for
+    64 of ~226 points), and solids keep about FPS's share of the points."""
+    fps = jax.jit(PT.farthest_point_sampling, static_argnums=2)
+    for cfg in (PointConfig.paper(), PointConfig(n_points=64)):
+        stage = jax.jit(lambda *a, cfg=cfg: PT._stage_sor(cfg, *a))
+        n_lat = cfg.grid**2
+        for seed in range(2):
+            hf, obs, pos, R = random_world(jax.random.PRNGKey(seed))
+            P, keep, scale = stage(hf, obs, pos, R, jax.random.PRNGKey(seed + 7))
+            assert int(keep.sum()) > cfg.n_points
+            idx, n = PT.select_points(P, keep, scale, cfg.n_points)
+            idx, P, keep, scale = np.asarray(idx), np.asarray(P), np.asarray(keep), np.asarray(scale)
+            assert int(n) == cfg.n_points and len(set(idx.tolist())) == cfg.n_points and keep[idx].all()
+            dropped = np.setdiff1d(np.nonzero(keep)[0], idx)
+            assert scale[idx].min() >= scale[dropped].max()
+            S = P[keep]
+            cover = lambda I: np.sqrt(((S[:, None] - P[I][None]) ** 2).sum(-1)).min(1).max()  # noqa: E731
+            f_idx = np.asarray(fps(jnp.asarray(P), jnp.asarray(keep), cfg.n_points)[0])
+            assert cover(idx) <= 2.5 * cover(f_idx)
+            share = np.mean(f_idx >= n_lat)  # FPS's share of points on solids and outliers
+            assert 0.5 * share <= np.mean(idx >= n_lat) <= 2.5 * share
+
+
+def test_chunked_and_one_wide_vmap_give_the_same_sensing():
+    """The CPU chunking (here 2 chunks of 4 envs, one padded) and one wide vmap (what a GPU
+    runs: chunk = the batch) give the same images and points."""
+    import dataclasses
+
+    from terranav_jax.env.sensors.batching import chunk_size
+
+    assert chunk_size(4, 7, backend="cpu") == 4 and chunk_size(4, 7, backend="gpu") == 7
+    worlds = _worlds(range(60, 67), tilt=10.0)
+    keys = jax.random.split(jax.random.PRNGKey(3), 7)
+    base = SensorConfig.make(("depth", "points"))
+    outs = []
+    for chunk in (4, 7):
+        cfg = dataclasses.replace(base, depth=dataclasses.replace(base.depth, env_chunk=chunk),
+                                  points=dataclasses.replace(base.points, env_chunk=chunk, select_chunk=chunk))
+        outs.append(jax.jit(jax.vmap(lambda *a, cfg=cfg: sense(cfg, *a)))(*worlds, keys))
+    chex.assert_trees_all_close(outs[0], outs[1], atol=0.0, rtol=0.0)
+
+
+def test_structured_sor_equals_brute_force_on_random_worlds():
+    """The structured neighbour search of `sor_mask_lattice` keeps the brute-force set: on 8
+    random worlds per preset (obstacles placed ahead, some touching), at most 1 point differs
+    in all (measured over 40 worlds: 0-2 of ~46 000 valid points)."""
+    for cfg in (PointConfig.paper(), PointConfig(n_outliers=16)):
+        lat = jax.jit(lambda P, ok, R, cfg=cfg: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+        maps = jax.jit(lambda *a, cfg=cfg: PT.map_points(cfg, *a))
+        differ = 0
+        for seed in range(8):
+            hf, obs, pos, R = random_world(jax.random.PRNGKey(seed))
+            Pc, ok = maps(hf, obs, pos, R, jax.random.PRNGKey(seed + 100))
+            differ += int(np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))))
+        assert differ <= 1, (cfg.grid, differ)
+
+
 def test_sor_removes_injected_outliers():
     cfg = PointConfig()
     g = (np.arange(14) + 0.5) / 14 * 5 - 2.5

@@ -3,7 +3,11 @@
 `map_in_chunks(fn, args, chunk)` runs fn over a batch of N envs in chunks of ``chunk`` envs
 with `lax.map` (each chunk vmapped), so a chunk's working set stays in cache and memory stays
 bounded; `staged_vmap` gives a per-env function a custom `jax.vmap` rule that does this, stage
-by stage. On these CPUs a chunk of ~16 envs is ~1.5-2x faster than one wide vmap.
+by stage. On these CPUs a chunk of ~8-16 envs is ~1.5-2x faster than one wide vmap.
+
+Chunking is a CPU cache trick: on any other backend (a GPU wants one wide vmap) the chunk is
+the whole batch, whatever the config says (`chunk_size`). Chunked and unchunked give the same
+numbers (tests).
 """
 
 from __future__ import annotations
@@ -19,11 +23,21 @@ def pad_batch(x, n_pad):
     return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (n_pad,) + x.shape[1:])], 0)
 
 
+def chunk_size(chunk: int, n: int, backend: str | None = None) -> int:
+    """Envs per chunk for a batch of n: ``chunk`` on CPU, the whole batch on other backends."""
+    if (backend or jax.default_backend()) != "cpu":
+        return n
+    return max(1, min(chunk, n))
+
+
 def map_in_chunks(fn, args, chunk: int):
-    """fn vmapped over the leading axis of every leaf of ``args``, chunk envs at a time."""
+    """fn vmapped over the leading axis of every leaf of ``args``, chunk envs at a time (on CPU;
+    one vmap over the whole batch elsewhere, see `chunk_size`)."""
     leaves = jax.tree.leaves(args)
     n = leaves[0].shape[0]
-    chunk = max(1, min(chunk, n))
+    chunk = chunk_size(chunk, n)
+    if chunk == n:
+        return jax.vmap(fn)(*args)
     n_chunks = -(-n // chunk)
     n_pad = n_chunks * chunk - n
     xs = jax.tree.map(lambda x: pad_batch(x, n_pad).reshape((n_chunks, chunk) + x.shape[1:]), args)
