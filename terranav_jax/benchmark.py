@@ -3,11 +3,11 @@ and the training loop's own throughput.
 
     python -m terranav_jax.benchmark [--json out.json] [--markdown out.md] [--plot bench.png]
         [--sizes 1,16,64,256,1024] [--modes physics,depth,points,full] [--steps 20]
-        [--devices auto] [--train] [--train-stages pose,full] [--train-envs 32]
+        [--devices auto] [--train] [--train-stages pose,full] [--train-envs 32] [--train-config FILE]
         [--train-iterations 20] [--train-chunks 2]
 
 Env stepping: for every (N, mode) it reports compile time, env-steps/s (VecEnv.step with
-auto-reset, the path training uses), the peak host memory of that row (the kernel's RSS
+auto-reset, in a jitted scan as the training chunk runs it), the peak host memory of that row (the kernel's RSS
 high-water mark is reset before each row) and, where the backend reports it, the device's
 peak bytes in use. The reference is the same vehicle on the same terrains stepped by native
 MuJoCo C through `mujoco.rollout` with one thread per core, fed from `env.to_mujoco`, with
@@ -116,40 +116,48 @@ def _devices_for(n: int, devices="auto"):
 
 
 def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
-    from terranav_jax.env.vec import VecEnv
+    """Env-steps/s of `steps` VecEnv steps (auto-reset from the pool) in one jitted `lax.scan`
+    with the state donated, as the training chunk runs them; compile_s is the first such chunk
+    (compile + run), the timed one is the second."""
+    from terranav_jax.env.vec import VecEnv, VecState
     from terranav_jax.train import sharding
 
     venv = VecEnv(env, n)
     devs = _devices_for(n, devices)
     reset_peak_rss()
+
+    def run(vs, actions):
+        return jax.lax.scan(lambda c, a: (venv.step(c, a), None), vs, actions)[0]
+
     if devs:
         mesh = sharding.make_mesh(devs)
         env_sh = sharding.env_sharding(mesh)
-        reset = jax.jit(venv.reset, out_shardings=env_sh)
-        step = jax.jit(venv.step, in_shardings=(env_sh, env_sh), out_shardings=env_sh)
-        put = lambda a: sharding.put(a, env_sh)  # noqa: E731
+        act_sh = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, sharding.DATA))
+        vec_sh = VecState(env=env_sh, pool=sharding.replicated(mesh))
+        reset = jax.jit(venv.reset, out_shardings=vec_sh)
+        chunk = jax.jit(run, donate_argnums=0, in_shardings=(vec_sh, act_sh), out_shardings=vec_sh)
+        put = lambda a: sharding.put(a, act_sh)  # noqa: E731
     else:
-        reset, step, put = jax.jit(venv.reset), jax.jit(venv.step), jnp.asarray
+        reset, chunk, put = jax.jit(venv.reset), jax.jit(run, donate_argnums=0), jnp.asarray
     t0 = time.perf_counter()
     state = jax.block_until_ready(reset(jax.random.PRNGKey(seed)))
     reset_s = time.perf_counter() - t0  # compile + one reset
-    actions = np.asarray(jax.random.randint(jax.random.PRNGKey(seed + 1), (steps, n), 0, env.num_actions))
-    actions = [put(a) for a in actions]
+    actions = put(np.asarray(jax.random.randint(jax.random.PRNGKey(seed + 1), (steps, n), 0, env.num_actions)))
     t0 = time.perf_counter()
-    state = jax.block_until_ready(step(state, actions[0]))
-    compile_s = time.perf_counter() - t0  # compile + one step
+    state = jax.block_until_ready(chunk(state, actions))
+    compile_s = time.perf_counter() - t0  # compile + one chunk
     t0 = time.perf_counter()
-    for i in range(steps):
-        state = step(state, actions[i])
-    jax.block_until_ready(state)
+    state = jax.block_until_ready(chunk(state, actions))
     wall = time.perf_counter() - t0
     return {"devices": len(devs) if devs else 1, "compile_s": compile_s, "reset_compile_s": reset_s,
             "env_steps_per_s": n * steps / wall, "wall_s": wall,
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
 
-def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None) -> dict:
-    """Native MuJoCo C on the same worlds, all cores, open-loop constant wheel targets."""
+def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None, min_s: float = 1.0) -> dict:
+    """Native MuJoCo C on the same worlds, all cores, open-loop constant wheel targets, with the
+    same model (solver settings included). The rollout of `steps` control steps is repeated until
+    at least `min_s` seconds have been timed (a short timing is dominated by thread start-up)."""
     import mujoco
     from mujoco import rollout
 
@@ -170,12 +178,15 @@ def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = No
     control = np.full((n, nstep, models[0].nu), wheel)
     datas = [mujoco.MjData(models[0]) for _ in range(threads)]
     rollout.rollout(models, datas, init[:, :], control[:, :2])  # warm the thread pool
-    t0 = time.perf_counter()
-    state, _ = rollout.rollout(models, datas, init, control)
-    wall = time.perf_counter() - t0
+    repeats, wall = 0, 0.0
+    while wall < min_s:
+        t0 = time.perf_counter()
+        state, _ = rollout.rollout(models, datas, init, control)
+        wall += time.perf_counter() - t0
+        repeats += 1
     assert np.isfinite(state).all()
-    return {"env_steps_per_s": n * steps / wall, "physics_steps_per_s": n * nstep / wall,
-            "threads": threads, "wall_s": wall}
+    return {"env_steps_per_s": repeats * n * steps / wall, "physics_steps_per_s": repeats * n * nstep / wall,
+            "threads": threads, "wall_s": wall, "repeats": repeats}
 
 
 def train_stage_config(kind: str, num_envs: int, iterations: int, chunks: int = 2, buffer_size: int | None = None):
@@ -188,43 +199,47 @@ def train_stage_config(kind: str, num_envs: int, iterations: int, chunks: int = 
         raise ValueError(f"training stage {kind!r}: choose from {sorted(TRAIN_STAGES)}")
     over = [f"stages.0.num_envs={num_envs}", f"stages.0.chunk_iterations={iterations}",
             f"stages.0.iterations={iterations * (chunks + 1)}", f"stages.0.learning_starts={num_envs}",
-            "stages.0.eval_episodes=0"]
+            # no evaluations, model selection or restarts: they run between chunks, not in them
+            "stages.0.eval_episodes=0", "stages.0.eval_every=0", "stages.0.select_best=false",
+            "stages.0.screen_episodes=0", "stages.0.restarts=1"]
     if buffer_size is not None:
         over.append(f"stages.0.buffer_size={buffer_size}")
     cfg = load_config(CONFIG_DIR / TRAIN_STAGES[kind], over, check_sources=False)
     return cfg, cfg.stages[0]
 
 
-def file_stage_config(path):
-    """(RunConfig, StageConfig) of the first stage of a run config file, exactly as written."""
+def file_stage_config(path, num_envs: int | None = None):
+    """(RunConfig, StageConfig) of the first stage of a run config file as written, or with
+    `num_envs` envs (--train-envs)."""
     from terranav_jax.train.config import load_config
 
-    cfg = load_config(path, check_sources=False)
+    cfg = load_config(path, [] if num_envs is None else [f"stages.0.num_envs={num_envs}"], check_sources=False)
     return cfg, cfg.stages[0]
 
 
-def time_training(kind: str = "pose", num_envs: int = 32, iterations: int = 20, chunks: int = 2,
+def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int = 20, chunks: int = 2,
                   devices="auto", buffer_size: int | None = None, seed: int = 0, config=None) -> dict:
     """Iterations/s and env-steps/s of the jitted training chunk (env step + replay + updates).
 
-    `config`: a run config file whose first stage is timed as written (its num_envs and
-    chunk_iterations replace `num_envs` / `iterations`); `kind` then only labels the row."""
+    `config`: a run config file whose first stage is timed as written (its chunk_iterations
+    replaces `iterations`; `num_envs`, when given, replaces its num_envs); `kind` then only
+    labels the row."""
     import chex
 
     from terranav_jax.train.config import net_config
     from terranav_jax.train.dqn import make_train
 
     if config is not None:
-        cfg, stage = file_stage_config(config)
+        cfg, stage = file_stage_config(config, num_envs)
         num_envs, iterations = stage.num_envs, stage.chunk_iterations
     else:
-        cfg, stage = train_stage_config(kind, num_envs, iterations, chunks, buffer_size)
+        cfg, stage = train_stage_config(kind, num_envs or 32, iterations, chunks, buffer_size)
     devs = _devices_for(num_envs, devices)
     reset_peak_rss()
     chex.clear_trace_counter()  # the chunk asserts one trace per trainer; a process may time several
     t0 = time.perf_counter()
     trainer = make_train(stage, net_config(cfg, stage), devices=devs if devs else None)
-    state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(seed), frozen=stage.freeze))
+    state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(seed)))
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     chunk = trainer.chunk.lower(state).compile()
@@ -329,7 +344,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-native", action="store_true")
     ap.add_argument("--train", action="store_true", help="also time the training loop")
     ap.add_argument("--train-stages", default="pose,full", help=f"from {sorted(TRAIN_STAGES)}")
-    ap.add_argument("--train-envs", default="32", help="comma-separated N for the training timing")
+    ap.add_argument("--train-envs", default=None,
+                    help="comma-separated N for the training timing (default: 32, or --train-config's own)")
     ap.add_argument("--train-iterations", type=int, default=20, help="iterations per chunk")
     ap.add_argument("--train-chunks", type=int, default=2, help="timed chunks (after one warm-up chunk)")
     ap.add_argument("--train-buffer", type=int, default=None, help="replay buffer size (default: the config's)")
@@ -339,7 +355,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s]
-        train_envs = [int(s) for s in args.train_envs.split(",") if s]
+        train_envs = [int(s) for s in (args.train_envs or "32").split(",") if s]
     except ValueError:
         ap.error(f"--sizes/--train-envs: expected comma-separated integers, got {args.sizes!r}, {args.train_envs!r}")
     try:
@@ -363,7 +379,9 @@ def main(argv=None) -> int:
             _, train_file = file_stage_config(args.train_config)
         except (ConfigError, OSError) as e:
             ap.error(f"--train-config: {e}")
-        stages, train_envs = [train_file.name], [train_file.num_envs]
+        stages = [train_file.name]
+        if args.train_envs is None:
+            train_envs = [train_file.num_envs]
     if isinstance(devices, int):
         odd = [n for n in sizes + (train_envs if args.train else []) if n % devices]
         if odd:

@@ -11,14 +11,14 @@ checkpoint, ``--policy random`` (uniform over the lattice actions) or ``--policy
 (drive at the goal bearing: the action whose w is closest to ``clip(1.5 * theta, -1, 1)``,
 theta the goal bearing in the vehicle frame) evaluate through the same pipeline.
 
-Evaluation: N episodes in parallel (one env each: ``jax.vmap`` of ``env.reset`` and
-``env.transition`` with ``auto_reset=False``), in one jitted ``lax.while_loop`` that stops
-when every episode is done (at the latest after the scenario's ``max_steps``). A finished
-env is frozen (its state no longer changes), so each env runs exactly one episode and its
-outcome is latched at its first ``done``. The greedy policy is argmax of Q. The compiled
-function takes the scenario's numbers as traced arguments (``ScenarioParams``), so every
-scenario with the same roughness wavelengths, env config, policy, N and step cap shares
-one compile (the report evaluates five test scenes with one compile per network).
+Evaluation: the project's one rollout (``terranav_jax.rollout``): the N episode keys run as a
+queue over a fixed number of env slots (``env.reset`` / ``env.transition`` with
+``auto_reset=False``) in one jitted ``lax.while_loop``; a slot whose episode ended takes the
+next key, and each episode's outcome is latched at its first ``done``. The greedy policy is
+argmax of Q. The compiled function takes the scenario's numbers as traced arguments
+(``ScenarioParams``), so every scenario with the same roughness wavelengths, env config,
+policy, N and step cap shares one compile (the report evaluates five test scenes with one
+compile per network).
 
 Protocols (Table V; the episode keys, hence worlds, starts and goals, follow from the seed):
 
@@ -64,8 +64,6 @@ POLICIES = ("greedy", "random", "straight")
 REWARDS = ("R1", "R2", "R3", "R")
 STRAIGHT_GAIN = 1.5  # w = clip(gain * theta, -1, 1)
 KEEP_TRAJECTORIES = 4
-RECORD_OUTCOMES = M.OUTCOMES + ("strike",)
-TERMS = ("dis", "target", "obs", "col", "rp")
 
 
 class EvalError(ValueError):
@@ -235,71 +233,10 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
 _COMPILED: dict = {}
 
 
-def _bcast(mask, x):
-    return mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim))
-
-
-def build_rollout(env, policy: Policy, num_episodes: int, max_steps: int, keep: int):
-    """jitted (policy_params, episode_keys (N, 2), lanes (N,) int32, scenario_params, policy_key)
-    -> dict of per-episode records (N,), qpos trajectories (keep, max_steps + 1, nq) and worlds
-    (keep). ``lanes``: each episode's centreline lane, -1 where the scenario draws it."""
-    import jax
-    import jax.numpy as jnp
-
-    n, T, K = int(num_episodes), int(max_steps), int(keep)
-
-    def run(pparams, keys, lanes, sparams, pkey):
-        states = jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
-        world0 = jax.tree.map(lambda x: x[:K], states.info["world"])
-        zf = jnp.zeros((n,), jnp.float32)
-        zb = jnp.zeros((n,), bool)
-        rec = {**{k: zb for k in RECORD_OUTCOMES}, "episode_return": zf, "episode_length": zf, "travelled": zf,
-               "speed_sum": zf, "start_distance": states.metrics["distance_to_goal"],
-               "final_distance": states.metrics["distance_to_goal"], **{f"r_{t}_sum": zf for t in TERMS}}
-        traj = jnp.zeros((K, T + 1) + states.data.qpos.shape[1:], jnp.float32)
-        traj = traj.at[:, 0].set(states.data.qpos[:K])
-        limit = jnp.minimum(sparams.max_steps, T)
-        carry = dict(states=states, rec=rec, finished=zb, t=jnp.zeros((), jnp.int32), key=pkey, traj=traj)
-
-        def cond(c):
-            return (c["t"] < limit) & ~jnp.all(c["finished"])
-
-        def body(c):
-            states, live = c["states"], ~c["finished"]
-            key, k_act = jax.random.split(c["key"])
-            q = policy.apply(pparams, states.obs, k_act, env.actions)
-            action = jnp.argmax(q, axis=-1).astype(jnp.int32)
-            new = jax.vmap(env.transition)(states, action)
-            m = new.metrics
-            ends = live & new.done
-            r = dict(c["rec"])
-            for k in RECORD_OUTCOMES:
-                r[k] = jnp.where(ends, m[k], r[k])
-            for k in ("episode_return", "episode_length", "travelled"):
-                r[k] = jnp.where(live, m[k], r[k])
-            r["final_distance"] = jnp.where(live, m["distance_to_goal"], r["final_distance"])
-            r["speed_sum"] = jnp.where(live, r["speed_sum"] + m["speed"], r["speed_sum"])
-            for t in TERMS:
-                r[f"r_{t}_sum"] = jnp.where(live, r[f"r_{t}_sum"] + m[f"r_{t}"], r[f"r_{t}_sum"])
-            # done envs freeze: their state (and trajectory) stays at the terminal step
-            states = jax.tree.map(lambda a, b: jnp.where(_bcast(live, a), a, b), new, states)
-            traj = c["traj"].at[:, c["t"] + 1].set(states.data.qpos[:K])
-            return dict(states=states, rec=r, finished=c["finished"] | new.done, t=c["t"] + 1, key=key, traj=traj)
-
-        out = jax.lax.while_loop(cond, body, carry)
-        # steps after the loop stopped: every env is frozen there, repeat its final pose
-        last = jax.lax.dynamic_index_in_dim(out["traj"], out["t"], axis=1, keepdims=True)
-        after = (jnp.arange(T + 1) > out["t"])[None, :, None]
-        out["traj"] = jnp.where(after, last, out["traj"])
-        rec = dict(out["rec"])
-        rec["finished"] = out["finished"]
-        rec["speed_mean"] = rec.pop("speed_sum") / jnp.maximum(rec["episode_length"], 1.0)
-        return rec, out["traj"], world0, out["t"]
-
-    return jax.jit(run)
-
-
 def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int):
+    """The project's queue rollout (terranav_jax.rollout) for this env, policy and sizes, cached."""
+    from terranav_jax.rollout import make_rollout
+
     try:
         key = (env.config, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K)
         hash(key)
@@ -307,7 +244,7 @@ def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int):
         key = (id(env), id(policy), n, T, K)
     fn = _COMPILED.get(key)
     if fn is None:
-        fn = build_rollout(env, policy, n, T, K)
+        fn = make_rollout(env, policy.apply, capacity=n, keep=K, max_steps=T)
         _COMPILED[key] = fn
     return fn
 
@@ -442,7 +379,7 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
     fn = _compiled_rollout(env, policy, episodes, T, K)
     pkey = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
     lane_arg = np.full(episodes, -1, np.int32) if lanes is None else np.asarray(lanes, np.int32)
-    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, lane_arg, env.params, pkey))
+    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, lane_arg, episodes, env.params, pkey))
     wall = time.time() - t0
     records = {k: np.asarray(v) for k, v in rec.items()}
     if lanes is not None:

@@ -38,16 +38,23 @@ def _drive(env, step, state, cmd, seconds):
 
 
 # ---------------------------------------------------------------- API
-def test_reset_and_step_shapes_under_jit_and_vmap(rugged_env):
+@pytest.fixture(scope="module")
+def rugged_vec(rugged_env):
+    """(VecEnv, jitted step) of N rugged_obstacle envs: one compiled step for the file."""
     venv = VecEnv(rugged_env, N)
-    reset = jax.jit(venv.reset)
-    step = jax.jit(chex.assert_max_traces(venv.step, n=1))
-    state = reset(jax.random.PRNGKey(0))
+    return venv, jax.jit(chex.assert_max_traces(venv.step, n=1))
+
+
+def test_reset_and_step_shapes_under_jit_and_vmap(rugged_vec):
+    venv, step = rugged_vec
+    state = jax.jit(venv.reset)(jax.random.PRNGKey(0)).env
     chex.assert_shape(state.obs["pose"], (N, 4, 4))
     chex.assert_type(state.obs["pose"], jnp.float32)
     actions = jnp.zeros((N,), jnp.int32)
+    vs = jax.jit(venv.reset)(jax.random.PRNGKey(0))
     for _ in range(3):
-        state = step(state, actions)
+        vs = step(vs, actions)
+    state = vs.env
     chex.assert_shape([state.reward, state.done], (N,))
     chex.assert_type(state.reward, jnp.float32)
     assert state.done.dtype == jnp.bool_
@@ -77,19 +84,27 @@ def test_half_speed_half_turn_circles_with_radius_one_metre(flat_env, flat_step)
 
 # ---------------------------------------------------------------- against native MuJoCo
 def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env):
+    """MJX (with the one-contact-per-wheel collider, env/contact.py) against native mj_step (its
+    own multi-contact sphere-hfield collider) on 8 rugged worlds, 2 s of (0.8, 0.2) each: float32
+    against float64 over rough terrain diverge slowly, so the bound is on the spread: median gap
+    under 5 cm, none over 15 cm (MJX's own collider: median 3.1 cm, worst 15.7 cm over 20 worlds)."""
     env = rugged_env
     step = jax.jit(env.transition)
-    state = env.reset(jax.random.PRNGKey(3))
-    m, d = env.to_mujoco(state)
-    assert np.allclose(d.qpos, np.asarray(state.data.qpos), atol=1e-6)
     cmd = np.array([0.8, 0.2], np.float32)
-    integral = np.asarray(state.info["drive_integral"])
-    for _ in range(20):  # 2 s
-        state = step(state, jnp.asarray(cmd))
-        integral = env.native_step(m, d, cmd, integral)
-    gap = np.linalg.norm(np.asarray(state.data.qpos[:3]) - d.qpos[:3])
-    assert gap < 0.05, gap
-    assert np.linalg.norm(d.qpos[:2] - np.asarray(env.to_mujoco(env.reset(jax.random.PRNGKey(3)))[1].qpos[:2])) > 0.5
+    gaps, moved = [], []
+    for seed in range(3, 11):
+        state = env.reset(jax.random.PRNGKey(seed))
+        m, d = env.to_mujoco(state)
+        assert np.allclose(d.qpos, np.asarray(state.data.qpos), atol=1e-6)
+        start = d.qpos[:2].copy()
+        integral = np.asarray(state.info["drive_integral"])
+        for _ in range(20):  # 2 s
+            state = step(state, jnp.asarray(cmd))
+            integral = env.native_step(m, d, cmd, integral)
+        gaps.append(np.linalg.norm(np.asarray(state.data.qpos[:3]) - d.qpos[:3]))
+        moved.append(np.linalg.norm(d.qpos[:2] - start))
+    assert np.median(gaps) < 0.05 and max(gaps) < 0.15, gaps
+    assert min(moved) > 0.5, moved
 
 
 def test_to_mujoco_writes_terrain_and_obstacles(rugged_env):
@@ -201,15 +216,53 @@ def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
     assert bool(out.done) and bool(out.metrics["timeout"])
 
 
-def test_blowup_in_one_env_does_not_leak_into_others(rugged_env):
-    venv = VecEnv(rugged_env, N)
-    state = jax.jit(venv.reset)(jax.random.PRNGKey(7))
+def test_blowup_in_one_env_does_not_leak_into_others(rugged_vec):
+    venv, step = rugged_vec
+    vs = jax.jit(venv.reset)(jax.random.PRNGKey(7))
+    state = vs.env
     qvel = state.data.qvel.at[1, 0].set(jnp.inf)
-    state = state.replace(data=state.data.replace(qvel=qvel))
-    out = jax.jit(venv.step)(state, jnp.zeros((N,), jnp.int32))
+    vs = vs.replace(env=state.replace(data=state.data.replace(qvel=qvel)))
+    out = step(vs, jnp.zeros((N,), jnp.int32)).env
     assert bool(out.metrics["blowup"][1]) and not bool(out.metrics["blowup"][jnp.array([0, 2, 3])].any())
     assert bool(jnp.all(jnp.isfinite(out.data.qpos))) and bool(jnp.all(jnp.isfinite(out.reward)))
     assert int(out.info["step"][1]) == 0  # reset
+
+
+def test_finished_envs_take_episodes_from_the_pool(rugged_vec):
+    """VecEnv starts episodes only when envs finish: from `init` (all pending) the pool fills the
+    batch resets_per_step at a time; steps where nobody finishes start no episode; a finished env
+    takes the next pooled episode (step 0, a new world) and the others are untouched."""
+    venv, step = rugged_vec
+    assert venv.resets_per_step == 1 and venv.pool_capacity == 2
+    vs = jax.jit(venv.init)(jax.random.PRNGKey(11))
+    assert bool(vs.env.info["pending"].all()) and int(vs.pool.count) == 0
+    actions = jnp.zeros((N,), jnp.int32)
+    valid = []
+    for _ in range(N):
+        vs = step(vs, actions)
+        valid.append(np.asarray(vs.env.metrics["valid"]))
+    assert not bool(vs.env.info["pending"].any())
+    assert [int(v.sum()) for v in valid] == [0, 1, 2, 3]  # one more env running after each step
+    refills, count = int(vs.pool.refills), int(vs.pool.count)
+    assert refills == N and count == 0
+    vs = step(vs, actions)  # nobody finishes (episodes are 400 steps): no episode is started
+    assert not bool(vs.env.done.any())
+    assert (int(vs.pool.refills), int(vs.pool.count)) == (refills, count)
+    # env 2 times out on its next step and takes a fresh episode from the pool
+    info = dict(vs.env.info)
+    info["step"] = info["step"].at[2].set(int(rugged_vec[0].env.scenario.max_steps) - 1)
+    before = vs.env.replace(info=info)
+    vs = step(vs.replace(env=before), actions)
+    assert bool(vs.env.done[2]) and bool(vs.env.metrics["timeout"][2])
+    steps = np.asarray(vs.env.info["step"])
+    assert steps[2] == 0 and (steps[[0, 1, 3]] == np.asarray(before.info["step"])[[0, 1, 3]] + 1).all()
+    old_z, new_z = np.asarray(before.info["world"].hf.z[2]), np.asarray(vs.env.info["world"].hf.z[2])
+    assert not np.array_equal(old_z, new_z)
+    # the same key plays the same episodes
+    again = jax.jit(venv.init)(jax.random.PRNGKey(11))
+    for _ in range(N):
+        again = step(again, actions)
+    np.testing.assert_array_equal(np.asarray(again.env.info["world"].hf.z), np.asarray(before.info["world"].hf.z))
 
 
 def test_write_world_yaws_and_resizes_boxes_for_mj_ray():

@@ -71,10 +71,18 @@ class StreamModel:
         self.history[e] = [frame_value(self.t, e)] * 10
 
 
+STACKED = ("pose", "depth")
+
+
+def newest(obs):
+    """The replay row of an observation: the newest frame of the stacked keys."""
+    return {k: (v[:, -1] if k in STACKED else v) for k, v in obs.items()}
+
+
 def fill(rows: int, steps: int, seed=0):
     model = StreamModel(seed)
-    example = jax.tree.map(lambda a: a[0], model.obs())
-    buf = replay.init(example, N_ENVS, rows, jnp.float32)
+    example = jax.tree.map(lambda a: a[0], newest(model.obs()))
+    buf = replay.init(example, N_ENVS, rows, STACKED)
     add = jax.jit(replay.add)
     log = []  # (obs, action, reward, done, valid) per time
     for t in range(steps):
@@ -83,7 +91,7 @@ def fill(rows: int, steps: int, seed=0):
         action = (np.arange(N_ENVS) + t) % 7
         done, valid, reward = model.advance()
         log.append((obs, action, reward, done, valid))
-        buf = add(buf, obs, jnp.asarray(step), jnp.asarray(action), jnp.asarray(reward),
+        buf = add(buf, newest(obs), jnp.asarray(step), jnp.asarray(action), jnp.asarray(reward),
                   jnp.asarray(done), jnp.asarray(valid))
     return buf, log
 
@@ -177,12 +185,20 @@ def test_nothing_sampleable_before_enough_rows():
     assert int(replay.num_sampleable(buf, FRAME_LAGS)) > 0  # rows at episode step 0 need no history
 
 
+def test_next_observation_frames_shared_with_the_observation():
+    """frame lag L + n of s_{t+n} is frame lag L of s_t: only the others are new."""
+    assert replay.frame_plan(FRAME_LAGS, 3) == (1, 2, 3, None)
+    assert replay.frame_plan(FRAME_LAGS, 1) == (None, None, None, None)
+    assert replay.frame_plan(FRAME_LAGS, 6) == (2, 3, None, None)
+
+
 def test_memory_per_transition_and_storage_dtype():
-    example = {"pose": np.zeros((4, 4)), "depth": np.zeros((4, 50, 50)), "points": np.zeros((64, 3))}
+    example = {"pose": np.zeros((4,)), "depth": np.zeros((50, 50)), "points": np.zeros((64, 3))}
+    dtypes = {"pose": np.float32, "depth": np.float16, "points": np.float16}
     # newest pose frame 16 B + depth 2500 x 2 B + points 192 x 2 B + 12 B of action/reward/step/flags
-    assert replay.bytes_per_transition(example, np.float16) == 16 + 5000 + 384 + 12
-    assert replay.bytes_per_transition({"pose": np.zeros((4, 4))}) == 28
-    buf = replay.init(jax.tree.map(jnp.asarray, example), 2, 8, jnp.float16)
+    assert replay.bytes_per_transition(example, dtypes) == 16 + 5000 + 384 + 12
+    assert replay.bytes_per_transition({"pose": np.zeros((4,))}) == 28
+    buf = replay.init(jax.tree.map(jnp.asarray, example), 2, 8, STACKED, dtypes)
     chex.assert_shape(buf.frames["depth"], (8, 2, 50, 50))
     chex.assert_shape(buf.frames["pose"], (8, 2, 4))
     assert buf.frames["depth"].dtype == jnp.float16 and buf.frames["pose"].dtype == jnp.float32

@@ -68,7 +68,7 @@ SCRIPT = textwrap.dedent(
         ms.append(jax.device_get(m))
     metrics = {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
     out["mesh_devices"] = int(trainer.mesh.devices.size)
-    qpos = state.env.data.qpos
+    qpos = state.env.env.data.qpos
     out["env_spec"] = list(qpos.sharding.spec)
     out["env_devices"] = sharding.device_count(qpos)
     out["env_shard_shapes"] = sorted(tuple(s.data.shape) for s in qpos.addressable_shards)
@@ -81,7 +81,7 @@ SCRIPT = textwrap.dedent(
 
     # a restored (host) state goes back onto the mesh through trainer.shard
     back = trainer.shard(host)
-    out["reshard_spec"] = list(back.env.data.qpos.sharding.spec)
+    out["reshard_spec"] = list(back.env.env.data.qpos.sharding.spec)
     back, _ = trainer.chunk(back)
     out["after_reshard_iteration"] = int(back.iteration)
     print("RESULT " + json.dumps(out))
@@ -159,7 +159,8 @@ def test_sharded_training_matches_one_device(result, one_device):
     assert int(sharded["grad_steps"]) == int(ref["grad_steps"]) > 0
     # learner state: tight. The env: its observable state (float reassociation in the MJX
     # solver makes internals such as constraint forces differ more, and drift is chaotic).
-    env_view = ("env.obs", "env.data.qpos", "env.data.qvel", "env.reward", "env.done", "env.info.step")
+    env_view = ("env.env.obs", "env.env.data.qpos", "env.env.data.qvel", "env.env.reward", "env.env.done",
+                "env.env.info.step")
     mism = []
     for name, a in ref.items():
         if name.startswith(("params", "target_params", "opt_state")):

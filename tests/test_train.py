@@ -8,6 +8,7 @@ so the suite compiles one `init`, one `chunk` and one evaluation.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import chex
@@ -73,12 +74,11 @@ def test_loss_falls_on_a_fixed_batch(tiny):
     params = trainer.net.init(jax.random.PRNGKey(1), obs)["params"]
     opt_state = trainer.tx.init(params)
     target = params
-    trainable = jax.tree.map(lambda _: jnp.asarray(True), params)
     losses = []
     p, steps = params, jnp.zeros((), jnp.int32)
     for _ in range(150):
         # target held fixed: this is a regression on fixed targets, so the loss must fall
-        p, _, opt_state, steps, loss, _ = trainer.update(p, target, opt_state, trainable, jnp.zeros((), jnp.int32), batch)
+        p, _, opt_state, steps, loss, _ = trainer.update(p, target, opt_state, {}, jnp.zeros((), jnp.int32), batch)
         losses.append(float(loss))
     assert losses[-1] < 0.3 * losses[0], losses[::25]
 
@@ -93,7 +93,8 @@ def test_n_step_target_discounts_by_gamma_to_the_n(tiny, tmp_path):
     rng = np.random.default_rng(3)
     b = 8
     obs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)}
-    nobs = {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)}
+    # as the replay builds them: frames lag 9, 6, 3 of s_{t+3} are frames lag 6, 3, 0 of s_t
+    nobs = {"pose": jnp.concatenate([obs["pose"][:, 1:], jnp.asarray(rng.normal(size=(b, 1, 4)), jnp.float32)], 1)}
     batch = {"obs": obs, "next_obs": nobs, "action": jnp.asarray(rng.integers(0, 21, b), jnp.int32),
              "reward": jnp.asarray(rng.normal(size=b), jnp.float32), "done": jnp.asarray([True, False] * 4)}
     params = trainer.net.init(jax.random.PRNGKey(1), obs)["params"]
@@ -104,18 +105,29 @@ def test_n_step_target_discounts_by_gamma_to_the_n(tiny, tmp_path):
     y = batch["reward"] + 0.9 ** 3 * (1.0 - batch["done"]) * q_next
     q_sa = jnp.take_along_axis(q(params, obs), batch["action"][:, None], -1)[:, 0]
     expected = jnp.mean(optax.huber_loss(q_sa, y, delta=1.0))
-    loss, _ = three.loss_fn(params, target, batch)
+    loss, _ = three.loss_fn(params, target, {}, batch)
     np.testing.assert_allclose(float(loss), float(expected), rtol=1e-5)
-    one, _ = trainer.loss_fn(params, target, batch)  # n = 1 discounts by gamma only
+    one, _ = trainer.loss_fn(params, target, {}, batch)  # n = 1 discounts by gamma only
     assert abs(float(one) - float(loss)) > 1e-4
 
 
-def test_frozen_modules_unchanged_after_a_stage(tiny, tmp_path):
+@pytest.fixture(scope="module")
+def frozen_pose(tiny, tmp_path_factory):
+    """(config, trainer of its stage b): stage b loads stage a's pose module and freezes it."""
     _, trainer = tiny
-    cfg = tiny_config(tmp_path, stages=[{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"]}])
+    cfg = tiny_config(tmp_path_factory.mktemp("frozen"),
+                      stages=[{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"]}])
+    stage = cfg.stages[1]
+    return cfg, make_train(stage, net_config(cfg, stage), env=trainer.env)
+
+
+def test_frozen_modules_unchanged_after_a_stage(tiny, frozen_pose, tmp_path):
+    _, trainer = tiny
+    cfg, trainer_b = frozen_pose
+    assert trainer_b.frozen == ("pose",) and trainer_b.cached == ("pose",)
     run_dir = tmp_path / "run"
-    for i in range(2):
-        result = run_stage(run_dir, cfg, i, StopFlag(), progress=False, trainer=trainer)
+    for i, tr in enumerate((trainer, trainer_b)):
+        result = run_stage(run_dir, cfg, i, StopFlag(), progress=False, trainer=tr)
         assert not result.get("interrupted")
     a = ckpt_lib.load_params(run_dir / "a")
     b = ckpt_lib.load_params(run_dir / "b")
@@ -130,6 +142,49 @@ def test_frozen_modules_unchanged_after_a_stage(tiny, tmp_path):
         assert len(list(csv.DictReader(f))) == 2 * CHUNK
 
 
+def test_frozen_modules_are_outside_the_optimiser(frozen_pose):
+    """Freezing is static: the optimiser state, the target network and the gradient cover the
+    trainable modules only, and the replay keeps the frozen encoder's features, not raw frames."""
+    _, trainer_b = frozen_pose
+    state = trainer_b.init_state(jax.random.PRNGKey(0))
+    assert set(state.params) == {"policy"} and set(state.target_params) == {"policy"}
+    assert set(state.frozen) == {"pose"}
+    opt_leaves = jax.tree.leaves(state.opt_state)
+    assert sum(x.size for x in opt_leaves) < 3 * sum(x.size for x in jax.tree.leaves(state.params)) + 10
+    chex.assert_shape(state.buffer.frames["pose"], (None, 4, trainer_b.net_cfg.pose_hidden[-1]))
+    chex.assert_shape(state.features["pose"], (4, 10, trainer_b.net_cfg.pose_hidden[-1]))
+
+
+def test_feature_path_q_values_equal_the_raw_path(frozen_pose):
+    """The actor's Q from the frozen encoder's feature history equals Q of the raw observation
+    (every env, after episodes have ended and restarted), and the loss on stored features equals
+    the loss on the raw frames they came from."""
+    _, trainer_b = frozen_pose
+    net = trainer_b.net
+    state = trainer_b.init_state(jax.random.PRNGKey(4))
+    for _ in range(3):  # 18 iterations of 12-step episodes: every env has reset at least once
+        state, _ = trainer_b.chunk(state)
+        feats, _, _ = trainer_b.observe(state)
+        q_feat = net.apply({"params": state.full_params()}, feats, method=type(net).head)
+        q_raw = net.apply({"params": state.full_params()}, {"pose": state.env.env.obs["pose"]})
+        chex.assert_trees_all_close(q_feat, q_raw, atol=1e-5, rtol=1e-5)
+    # the learner: a raw batch and the same batch as frozen-encoder features give one loss
+    rng = np.random.default_rng(0)
+    b = 16
+    raw = {k: {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)} for k in ("obs", "next_obs")}
+    batch = {**raw, "action": jnp.asarray(rng.integers(0, 21, b), jnp.int32),
+             "reward": jnp.asarray(rng.normal(size=b), jnp.float32), "done": jnp.asarray(rng.random(b) < 0.3)}
+    full = jax.device_get(state.full_params())
+    encode = lambda x: net.apply({"params": full}, "pose", x, method=type(net).encode)  # noqa: E731
+    feat_batch = {**batch, "obs": {"pose": encode(raw["obs"]["pose"])}, "next_obs": {"pose": encode(raw["next_obs"]["pose"])}}
+    target = {**full, "policy": jax.tree.map(lambda x: x * 0.9, full["policy"])}  # frozen pose: shared
+    loss_raw, _ = make_train(dataclasses.replace(trainer_b.stage, freeze=()),
+                             trainer_b.net_cfg, env=trainer_b.env).loss_fn(full, target, {}, batch)
+    loss_feat, _ = trainer_b.loss_fn({"policy": full["policy"]}, {"policy": target["policy"]},
+                                     {"pose": full["pose"]}, feat_batch)
+    np.testing.assert_allclose(float(loss_feat), float(loss_raw), rtol=1e-5)
+
+
 def test_checkpoint_round_trip(tiny, tmp_path):
     _, trainer = tiny
     state = trainer.init_state(jax.random.PRNGKey(3))
@@ -140,7 +195,7 @@ def test_checkpoint_round_trip(tiny, tmp_path):
     assert meta["iteration"] == CHUNK and meta["note"] == "x"
     assert leaves_equal(jax.device_get(state), restored)
     params = ckpt_lib.load_params(tmp_path / "s")
-    assert leaves_equal(jax.device_get(state.params), params)
+    assert leaves_equal(jax.device_get(state.full_params()), params)
 
 
 def test_resume_equals_uninterrupted(tiny, tmp_path):
@@ -181,6 +236,35 @@ def test_greedy_evaluation_records(tiny):
     np.testing.assert_array_equal(ends, 1)  # exactly one cause per episode
     s = summarize(recs)
     assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
+
+
+def test_queue_evaluation_equals_one_env_per_episode(tiny):
+    """The rollout's queue (3 slots for 7 episodes, one new episode per step: slots wait) gives
+    exactly the per-episode records of one env per episode (7 slots, the evaluator before the
+    queue), and a 3-episode evaluation served by the same compiled program (capacity 7) gives
+    the first 3 of `split(key, 3)`'s episodes."""
+    from terranav_jax.rollout import make_rollout
+
+    _, trainer = tiny
+    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
+    key = jax.random.PRNGKey(8)
+    one_each = evaluate_policy(trainer.env, trainer.net, params, key, 7, slots=7)
+    queued = evaluate_policy(trainer.env, trainer.net, params, key, 7, slots=3)
+    assert one_each["finished"].all() and set(one_each) == set(queued)
+    for k in one_each:
+        np.testing.assert_array_equal(queued[k], one_each[k], err_msg=k)
+    assert one_each["success"].any() or one_each["timeout"].any()
+    few = evaluate_policy(trainer.env, trainer.net, params, key, 3, capacity=7, slots=3)
+    alone = evaluate_policy(trainer.env, trainer.net, params, key, 3, slots=3)
+    for k in alone:
+        np.testing.assert_array_equal(few[k], alone[k], err_msg=k)
+    # the loop stops when the last episode ends: 7 episodes of <= 12 steps over 3 slots
+    q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
+    fn = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1)
+    keys = jax.random.split(key, 7)
+    _, _, _, steps = fn(params, keys, jnp.full((7,), -1, jnp.int32), 7, trainer.env.params, key)
+    lengths = one_each["episode_length"]
+    assert lengths.sum() / 3 <= int(steps) <= lengths.sum()
 
 
 def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):

@@ -100,8 +100,25 @@ class DuelingPolicy(nn.Module):
         return value + advantage - advantage.mean(axis=-1, keepdims=True)  # eq. (3)
 
 
+STACKED = ("pose", "image")  # modules read once per frame (t-9, t-6, t-3, t); the others read the current frame
+
+
+def feature_shapes(cfg: NetConfig) -> dict[str, tuple[int, ...]]:
+    """Per-observation shapes of each module's features: (frames, F) for the stacked modules
+    (pose, image), (F,) for the current-frame ones (point, laser, rgb)."""
+    sizes = {"pose": cfg.pose_hidden[-1], "image": cfg.image_features, "point": cfg.point_channels[-1],
+             "laser": cfg.laser_hidden[-1], "rgb": cfg.image_features}
+    return {m: ((cfg.num_frames, sizes[m]) if m in STACKED else (sizes[m],)) for m in cfg.modalities}
+
+
 class QNetwork(nn.Module):
-    """obs dict -> Q (..., num_actions) float32. Modules exist only for cfg.modalities."""
+    """obs dict -> Q (..., num_actions) float32. Modules exist only for cfg.modalities.
+
+    Two halves that the trainer also calls apart (`method=`): `encode(module, x)`, one
+    module's features of its raw input (per frame for pose and image, any leading dims), and
+    `head(features)`, Q from a dict of every module's features (`feature_shapes`). A frozen
+    encoder's features can so be computed once per frame and reused (train/dqn.py).
+    """
 
     cfg: NetConfig
 
@@ -118,6 +135,36 @@ class QNetwork(nn.Module):
             self.rgb = image_encoder(cfg, "rgb", rgb=True)
         self.policy = DuelingPolicy(cfg)
 
+    def encode(self, module: str, x) -> jnp.ndarray:
+        """Features (..., F) of one module's raw input (..., *shape): pose (..., 4), image
+        (..., H, W) depth in metres, point (..., N, 3), laser (..., beams), rgb (..., H, W, 3)."""
+        cfg = self.cfg
+        x = jnp.asarray(x, jnp.float32)
+        rank = {"pose": 1, "image": 2, "point": 2, "laser": 1, "rgb": 3}[module]
+        lead, shape = x.shape[: x.ndim - rank], x.shape[x.ndim - rank:]
+        flat = x.reshape((-1,) + shape)
+        if module == "pose":
+            out = self.pose(flat)
+        elif module == "image":
+            out = self.image((flat / cfg.depth_scale)[..., None])
+        elif module == "point":
+            out = self.point(flat)
+        elif module == "laser":
+            out = self.laser(flat / cfg.depth_scale)
+        else:
+            out = self.rgb(flat)
+        return out.reshape(lead + out.shape[-1:])
+
+    def head(self, features: dict) -> jnp.ndarray:
+        """Q (B, num_actions) from every module's features: stacked ones (B, T, F) with the
+        newest frame last (the last `frames_used` are read), current ones (B, F)."""
+        cfg = self.cfg
+        per_frame = [features[m][:, -cfg.frames_used:] for m in ("image", "pose") if m in cfg.modalities]
+        frames = jnp.concatenate(per_frame, axis=-1)  # Omega_i = (M_i, P_i), eq. (17)
+        current = [features[m] for m in ("point", "laser", "rgb") if m in cfg.modalities]
+        current = jnp.concatenate(current, axis=-1) if current else jnp.zeros(frames.shape[:1] + (0,), frames.dtype)
+        return self.policy(frames, current)
+
     def __call__(self, obs: dict) -> jnp.ndarray:
         cfg = self.cfg
         shapes = observation_shapes(cfg)
@@ -130,27 +177,11 @@ class QNetwork(nn.Module):
                 raise ValueError(f"obs[{key!r}] has shape {jnp.shape(obs[key])}, expected {batch_shape} + {shape}")
         # flatten the leading dims; extra keys (another model's modalities) are ignored
         flat = {k: jnp.asarray(obs[k], jnp.float32).reshape((-1,) + s) for k, s in shapes.items()}
-        batch = flat["pose"].shape[0]
-        frames_used = cfg.frames_used  # the newest frames: all four, or only t
-
-        per_frame = []  # Omega_i = (M_i, P_i), eq. (17)
-        if "image" in cfg.modalities:
-            depth = flat["depth"][:, -frames_used:] / cfg.depth_scale
-            depth = depth.reshape((batch * frames_used,) + depth.shape[2:] + (1,))
-            per_frame.append(self.image(depth).reshape(batch, frames_used, -1))
-        per_frame.append(self.pose(flat["pose"][:, -frames_used:]))
-        frames = jnp.concatenate(per_frame, axis=-1)
-
-        current = []
-        if "point" in cfg.modalities:
-            current.append(self.point(flat["points"]))
-        if "laser" in cfg.modalities:
-            current.append(self.laser(flat["laser"] / cfg.depth_scale))
-        if "rgb" in cfg.modalities:
-            current.append(self.rgb(flat["rgb"]))
-        current = jnp.concatenate(current, axis=-1) if current else jnp.zeros((batch, 0), frames.dtype)
-
-        q = self.policy(frames, current)
+        features = {}
+        for m in cfg.modalities:
+            x = flat[OBS_KEY[m]]
+            features[m] = self.encode(m, x[:, -cfg.frames_used:] if m in STACKED else x)
+        q = self.head(features)
         return q.reshape(batch_shape + (cfg.num_actions,))
 
 

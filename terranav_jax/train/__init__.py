@@ -8,10 +8,10 @@ evaluation the `evaluate` CLI reuses.
 """
 
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, load_config, net_config
-from terranav_jax.train.evaluate import evaluate_policy, make_evaluate, summarize
+from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
 
 __all__ = ["ConfigError", "RunConfig", "StageConfig", "load_config", "net_config", "evaluate_policy",
-           "make_evaluate", "summarize", "make_train", "Trainer", "TrainState"]
+           "evaluator", "summarize", "make_train", "Trainer", "TrainState"]
 
 
 def __getattr__(name):  # lazy: importing the config does not import the env and the nets

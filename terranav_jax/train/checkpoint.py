@@ -4,9 +4,10 @@ A stage directory holds `checkpoints/<iteration>/` managed by `orbax.checkpoint.
 CheckpointManager` (orbax writes into a temporary directory and renames it when complete,
 so a checkpoint is either whole or absent). Each checkpoint has three items:
 
-  params  the online network's parameters, as a nested dict (what later stages load);
-  state   every leaf of the TrainState (params, target params, optimiser state, trainable
-          mask, replay buffer, env state, RNG key, counters), as a flat dict keyed by the
+  params  the online network's parameters, every module, as a nested dict (what later
+          stages load);
+  state   every leaf of the TrainState (trainable and frozen params, target params,
+          optimiser state, replay buffer, env state, RNG key, counters), as a flat dict keyed by the
           leaf's path, restored into the structure of a freshly initialised state;
   meta    JSON: counters, wall time, stage name, config digest.
 """
@@ -81,8 +82,9 @@ class StageCheckpointer:
 
     def save(self, step: int, state, meta: dict) -> None:
         host = jax.device_get(state)
+        params = host.full_params() if hasattr(host, "full_params") else host.params
         args = ocp.args.Composite(
-            params=ocp.args.StandardSave(host.params),
+            params=ocp.args.StandardSave(params),
             state=ocp.args.StandardSave(flatten(host)),
             meta=ocp.args.JsonSave(meta),
         )

@@ -582,13 +582,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
         if not 0.0 <= st.success_bar <= 1.0:
             raise ConfigError(f"{p}.success_bar: must be in [0, 1], got {st.success_bar}")
         # memory of the replay buffer
-        from terranav_jax.nets import observation_shapes
-        import numpy as np
-
-        example = {k: np.zeros(s, np.float32) for k, s in observation_shapes(net_cfg).items()}
+        from terranav_jax.train.dqn import replay_row
         from terranav_jax.train.replay import bytes_per_transition
 
-        need = bytes_per_transition(example, np.dtype(st.buffer_dtype)) * rows * st.num_envs
+        need = bytes_per_transition(*replay_row(net_cfg, st.freeze, st.buffer_dtype)) * rows * st.num_envs
         total = _physical_memory()
         if total and need > memory_limit_frac * total:
             raise ConfigError(f"{p}.buffer_size: {st.buffer_size} transitions need {need / 2**30:.1f} GiB, "

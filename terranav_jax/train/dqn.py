@@ -15,6 +15,17 @@ Choices (paper III-A-1 and Table III; see also the README):
   is one env step (the paper ran one env), so with N envs eps falls N times per iteration.
 * Replay: `replay.py` (newest frame per row, frames rebuilt at sample time, memory
   documented there). Rows VecEnv marks `valid = False` are never sampled.
+* Frozen modules (modal separation, Table II) are static per stage: the state keeps them
+  apart (`TrainState.frozen`), the optimiser, the target network and the gradient see only
+  the trainable modules, so a frozen encoder costs its forward pass and nothing else, and
+  its parameters stay bit-identical.
+* Frozen encoders' features are computed once per frame: the actor encodes only the newest
+  frame of each env and keeps a 10-frame history of features (`TrainState.features`, indexed
+  exactly as the env's frame history), and the replay stores features instead of raw frames
+  (64 floats instead of a 50 x 50 depth image), so the learner runs only the trainable
+  modules. Trainable stacked encoders (pose, image) encode each distinct frame of a sample
+  once: with n-step returns whose n divides the frame lags, the next observation's shared
+  frames reuse the observation's features (`replay.frame_plan`).
 * Target: y = r + gamma (1 - done) Q_target(s', a*), with a* = argmax Q_online(s') when
   `double_dqn` (else max Q_target). With `n_step` = n > 1: y = R_n + gamma^n (1 - done)
   Q_target(s_{t+n}, a*), R_n the discounted n-step return cut at the episode's end. Every `done` is terminal, timeouts included: with
@@ -24,10 +35,6 @@ Choices (paper III-A-1 and Table III; see also the README):
   period`, the default) or Polyak averaging with `tau` every gradient step (`polyak`).
 * Loss: Huber (delta `huber_delta`) on the TD error; Adam(lr), optional global-norm clip;
   lr constant (Table III) or, with `lr_schedule: linear`, falling to `lr_end`.
-* Freezing (modal separation): a boolean mask over the parameter leaves lives in the
-  state; frozen leaves get zero gradients and zero updates, so they stay bit-identical.
-  The mask is data, not a static argument, so every stage of one network shape shares a
-  compiled program.
 * Devices: with several devices (`devices="auto"`, the default, or an explicit count) the
   env batch and the replay buffer's env axis are sharded over a 'data' mesh and the rest is
   replicated (sharding.py); `chunk` is compiled with those shardings, so env stepping is
@@ -45,9 +52,10 @@ import optax
 from flax import struct
 
 from terranav_jax.env import EnvConfig, REWARD_PRESETS, RewardConfig, UGVEnv, make_env
-from terranav_jax.env.ugv_env import FRAME_LAGS
-from terranav_jax.env.vec import VecEnv
-from terranav_jax.nets import NetConfig, QNetwork, dummy_observation, observation_shapes, trainable_mask
+from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
+from terranav_jax.env.vec import VecEnv, VecState
+from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, feature_shapes
+from terranav_jax.nets.qnet import OBS_KEY
 from terranav_jax.train import replay, sharding
 from terranav_jax.train.config import StageConfig
 
@@ -59,15 +67,43 @@ REWARD_TERM_KEYS = ("r_dis", "r_target", "r_obs", "r_col", "r_rp")
 
 @struct.dataclass
 class TrainState:
-    params: Any
-    target_params: Any
+    params: Any  # the trainable modules (online network)
+    target_params: Any  # the trainable modules (target network)
+    frozen: Any  # the frozen modules, shared by the online and the target network
     opt_state: Any
-    trainable: Any  # bool per parameter leaf: False = frozen
     buffer: replay.ReplayState
-    env: Any  # the VecEnv's batched env State
+    env: VecState
+    features: dict  # frozen stacked encoders: module -> (num_envs, HISTORY, F) frame features
     key: jnp.ndarray  # raw uint32 PRNG key
     iteration: jnp.ndarray  # vectorised env steps taken
     grad_steps: jnp.ndarray
+
+    def full_params(self) -> dict:
+        """Every module's online parameters (what checkpoints hold and later stages load)."""
+        return {**self.frozen, **self.params}
+
+
+def split_params(params: dict, frozen: tuple[str, ...]) -> tuple[dict, dict]:
+    """(trainable modules, frozen modules) of a full parameter dict."""
+    return ({k: v for k, v in params.items() if k not in frozen}, {k: v for k, v in params.items() if k in frozen})
+
+
+def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict, dict]:
+    """(one row's arrays as ShapeDtypeStruct-like numpy zeros, storage dtypes) of the replay:
+    per module, its features when frozen (float32), else its raw newest frame (pose float32,
+    the others in `buffer_dtype`). config.validate sizes the buffer with it."""
+    import numpy as np
+
+    raw = {"pose": (net_cfg.pose_dim,), "image": tuple(net_cfg.image_size), "point": (net_cfg.num_points, 3),
+           "laser": (net_cfg.num_beams,), "rgb": tuple(net_cfg.image_size) + (3,)}
+    feats = feature_shapes(net_cfg)
+    row, dtypes = {}, {}
+    for m in net_cfg.modalities:
+        if m in frozen:
+            row[m], dtypes[m] = np.zeros(feats[m][-1:], np.float32), jnp.float32
+        else:
+            row[m], dtypes[m] = np.zeros(raw[m], np.float32), (jnp.float32 if m == "pose" else jnp.dtype(buffer_dtype))
+    return row, dtypes
 
 
 def epsilon(stage: StageConfig, env_steps):
@@ -105,18 +141,21 @@ def make_stage_env(stage: StageConfig) -> UGVEnv:
 class Trainer(NamedTuple):
     """What `make_train` returns. `trainer(key)` trains a whole stage from scratch."""
 
-    init: Callable  # (key, params=None, trainable=None) -> TrainState   (pure)
-    init_state: Callable  # (key, params=None, frozen=()) -> TrainState   (jitted init)
+    init: Callable  # (key, params=None) -> TrainState   (pure; params: every module)
+    init_state: Callable  # (key, params=None) -> TrainState   (jitted init)
     chunk: Callable  # jitted: TrainState -> (TrainState, metrics of each iteration)
     train: Callable  # key -> (TrainState, metrics), init + every chunk
-    loss_fn: Callable  # (params, target_params, batch) -> (loss, aux)
-    update: Callable  # jitted: (params, target, opt_state, trainable, grad_steps, batch) -> ...
+    loss_fn: Callable  # (params, target_params, frozen, batch) -> (loss, aux)
+    update: Callable  # jitted: (params, target, opt_state, frozen, grad_steps, batch) -> ...
     tx: optax.GradientTransformation
     net: QNetwork
     env: UGVEnv
     venv: VecEnv
     stage: StageConfig
     net_cfg: NetConfig
+    observe: Callable = None  # TrainState -> (actor features, replay row, feature history)
+    frozen: tuple = ()  # the stage's frozen modules
+    cached: tuple = ()  # the frozen encoders whose features the actor and the replay keep
     mesh: Any = None  # jax.sharding.Mesh over the 'data' axis, or None (one device)
     shardings: Any = None  # TrainState-shaped prefix of NamedShardings, or None
     shard: Callable = jax.device_put  # TrainState (host or device) -> placed on `shardings`
@@ -125,21 +164,12 @@ class Trainer(NamedTuple):
         return self.train(key)
 
 
-def state_shardings(mesh) -> TrainState:
-    """The TrainState's shardings as a pytree prefix: env-axis leaves split over 'data'."""
-    rep, env_axis, rows = sharding.replicated(mesh), sharding.env_sharding(mesh), sharding.replay_sharding(mesh)
-    buffer = replay.ReplayState(frames=rows, step=rows, action=rows, reward=rows, done=rows, valid=rows, total=rep)
-    return TrainState(params=rep, target_params=rep, opt_state=rep, trainable=rep, buffer=buffer, env=env_axis,
-                      key=rep, iteration=rep, grad_steps=rep)
-
-
 def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None, devices="auto") -> Trainer:
     """devices: "auto" (shard over every device when there are several and they divide
     num_envs), None or 1 (one device), an int n or a list of devices (sharding.resolve_devices)."""
     env = env if env is not None else make_stage_env(stage)
     devs = sharding.resolve_devices(stage.num_envs, devices)
     mesh = sharding.make_mesh(devs) if devs else None
-    shardings = state_shardings(mesh) if mesh is not None else None
     # the sampled batches (updates_per_iteration, batch_size, ...): split over the batch axis,
     # so the loss and gradient are computed data parallel and their means all-reduced
     batch_sharding = None
@@ -150,10 +180,14 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     if env.num_actions != net_cfg.num_actions:
         raise ValueError(f"env has {env.num_actions} actions, net_cfg.num_actions is {net_cfg.num_actions}")
     num_envs, num_actions = stage.num_envs, env.num_actions
-    obs_keys = tuple(observation_shapes(net_cfg))
+    modules = net_cfg.modalities  # encoders, canonical order
+    frozen = tuple(m for m in ("pose", "image", "point", "laser", "rgb", "policy") if m in stage.freeze)
+    cached = tuple(m for m in modules if m in frozen)  # frozen encoders: features, not raw frames
+    stacked = tuple(m for m in modules if m in STACKED)
+    feat_shape = feature_shapes(net_cfg)
     lags = FRAME_LAGS
+    lag_index = jnp.asarray(lags, jnp.int32)
     rows = replay.capacity_rows(stage.buffer_size, num_envs)
-    frame_dtype = jnp.dtype(stage.buffer_dtype)
     # Updates start once this many rows are written (2: a row and its successor).
     # (n-step returns need n successors: n + 1 rows.)
     start_rows = max(-(-stage.learning_starts // num_envs), stage.n_step + 1)
@@ -161,60 +195,74 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     transforms = [optax.clip_by_global_norm(stage.max_grad_norm)] if stage.max_grad_norm > 0 else []
     tx = optax.chain(*transforms, optax.adam(learning_rate(stage, start_rows)))
 
-    def pick(obs):
-        return {k: obs[k] for k in obs_keys}
+    def variables(params, frozen_params):
+        return {"params": {**frozen_params, **params}}
 
-    def q_values(params, obs):
-        return net.apply({"params": params}, obs)
+    def encode(params, frozen_params, module, x):
+        return net.apply(variables(params, frozen_params), module, x, method=QNetwork.encode)
+
+    def head(params, frozen_params, features):
+        return net.apply(variables(params, frozen_params), features, method=QNetwork.head)
+
+    # ------------------------------------------------------------------ what a row stores
+    def newest(obs, module):
+        """The newest frame (stacked modules) or the current value of a module's raw input."""
+        x = obs[OBS_KEY[module]]
+        return x[:, -1] if module in STACKED else x
 
     # ------------------------------------------------------------------ init
-    def placeholder_env_state(key):
-        """Every env *pending* on a zero state, each with its own reset key.
-
-        VecEnv resets pending envs through its reset slots (resets_per_step per step) and
-        flags their transitions invalid until then, so the first num_envs / resets_per_step
-        iterations fill the batch with fresh episodes. This keeps the env's reset out of
-        `init`: the only MJX program of a stage is `chunk` (one compile, not two).
-        """
-        shapes = jax.eval_shape(venv.reset, key)
-        state = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-        info = dict(state.info)
-        info["key"] = jax.random.split(key, num_envs)
-        info["params"] = jax.tree.map(lambda p: jnp.broadcast_to(p, (num_envs,) + jnp.shape(p)), env.params)
-        info["pending"] = jnp.ones((num_envs,), bool)
-        return state.replace(info=info)
-
-    def init(key, params=None, trainable=None) -> TrainState:
-        """Fresh state. `trainable` (bool per parameter leaf, False = frozen) is data, so
-        every freezing pattern shares one compiled `init` and one compiled `chunk`."""
+    def init(key, params=None) -> TrainState:
+        """Fresh state; `params` holds every module (split here into trainable and frozen)."""
         k_env, k_net, k_run = jax.random.split(key, 3)
-        env_state = placeholder_env_state(k_env)
+        env_state = venv.init(k_env)
         if params is None:
             params = net.init(k_net, dummy_observation(net_cfg))["params"]
-        if trainable is None:
-            trainable = jax.tree.map(lambda _: True, params)
-        trainable = jax.tree.map(lambda m: jnp.asarray(m, bool), trainable)
-        example = jax.tree.map(lambda a: a[0], pick(env_state.obs))
+        trainable, frozen_params = split_params(params, frozen)
+        row, dtypes = replay_row(net_cfg, cached, stage.buffer_dtype)
+        features = {m: jnp.zeros((num_envs, HISTORY, feat_shape[m][-1]), jnp.float32) for m in cached if m in STACKED}
         return TrainState(
-            params=params,
-            target_params=jax.tree.map(jnp.array, params),
-            opt_state=tx.init(params),
-            trainable=trainable,
-            buffer=replay.init(example, num_envs, rows, frame_dtype),
+            params=trainable,
+            target_params=jax.tree.map(jnp.array, trainable),
+            frozen=frozen_params,
+            opt_state=tx.init(trainable),
+            buffer=replay.init(row, num_envs, rows, stacked, dtypes),
             env=env_state,
+            features=features,
             key=k_run,
             iteration=jnp.zeros((), jnp.int32),
             grad_steps=jnp.zeros((), jnp.int32),
         )
 
     # ------------------------------------------------------------------ loss
-    def loss_fn(params, target_params, batch):
-        q = q_values(params, batch["obs"])
+    def batch_features(params, frozen_params, obs, shared=None):
+        """Every module's features of a sampled batch: cached modules' are stored features;
+        the others are encoded from raw frames. `shared`: features of the observation whose
+        frames the next observation shares (replay.frame_plan), reused instead of re-encoded."""
+        out = {}
+        plan = replay.frame_plan(lags, stage.n_step)
+        for m in modules:
+            if m in cached:
+                out[m] = obs[m]
+            elif m in STACKED and shared is not None:
+                new = [j for j, i in enumerate(plan) if i is None]
+                fresh = encode(params, frozen_params, m, obs[m][:, jnp.asarray(new, jnp.int32)]) if new else None
+                frames = [shared[m][:, plan[j]] if plan[j] is not None else fresh[:, new.index(j)]
+                          for j in range(len(lags))]
+                out[m] = jnp.stack(frames, axis=1)
+            else:
+                out[m] = encode(params, frozen_params, m, obs[m])
+        return out
+
+    def loss_fn(params, target_params, frozen_params, batch):
+        f_obs = batch_features(params, frozen_params, batch["obs"])
+        q = head(params, frozen_params, f_obs)
         q_sa = jnp.take_along_axis(q, batch["action"][:, None], axis=-1)[:, 0]
-        q_next_target = q_values(target_params, batch["next_obs"])
+        q_next_target = head(target_params, frozen_params, batch_features(target_params, frozen_params,
+                                                                          batch["next_obs"]))
         if stage.double_dqn:
-            q_next_online = q_values(jax.lax.stop_gradient(params), batch["next_obs"])
-            a_star = jnp.argmax(q_next_online, axis=-1)
+            online = jax.lax.stop_gradient(params)
+            f_next = batch_features(online, frozen_params, batch["next_obs"], shared=jax.lax.stop_gradient(f_obs))
+            a_star = jnp.argmax(head(online, frozen_params, f_next), axis=-1)
             q_next = jnp.take_along_axis(q_next_target, a_star[:, None], axis=-1)[:, 0]
         else:
             q_next = jnp.max(q_next_target, axis=-1)
@@ -223,15 +271,11 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         loss = jnp.mean(optax.huber_loss(q_sa, y, delta=stage.huber_delta))
         return loss, {"q_mean": jnp.mean(q_sa), "td_abs": jnp.mean(jnp.abs(q_sa - y))}
 
-    def masked(tree, trainable):
-        return jax.tree.map(lambda x, m: jnp.where(m, x, jnp.zeros_like(x)), tree, trainable)
-
-    def update(params, target_params, opt_state, trainable, grad_steps, batch):
-        """One gradient step and the target-network update."""
-        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, target_params, batch)
-        grads = masked(grads, trainable)
+    def update(params, target_params, opt_state, frozen_params, grad_steps, batch):
+        """One gradient step on the trainable modules and the target-network update."""
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, target_params, frozen_params, batch)
         updates, opt_state = tx.update(grads, opt_state, params)
-        params = optax.apply_updates(params, masked(updates, trainable))
+        params = optax.apply_updates(params, updates)
         grad_steps = grad_steps + 1
         if stage.target_update == "polyak":
             target_params = optax.incremental_update(params, target_params, stage.tau)
@@ -240,22 +284,46 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             target_params = jax.tree.map(lambda p, t: jnp.where(copy, p, t), params, target_params)
         return params, target_params, opt_state, grad_steps, loss, aux
 
+    # ------------------------------------------------------------------ acting
+    def observe(state: TrainState):
+        """(features of the current observations for the actor, the replay row, the updated
+        feature history): each frozen encoder reads only the newest frame."""
+        obs, step = state.env.env.obs, state.env.env.info["step"]
+        feats, row, history = {}, {}, dict(state.features)
+        for m in modules:
+            if m not in cached:
+                row[m] = newest(obs, m)
+                x = obs[OBS_KEY[m]]
+                feats[m] = encode(state.params, state.frozen, m, x[:, -net_cfg.frames_used:] if m in STACKED else x)
+                continue
+            f = encode(state.params, state.frozen, m, newest(obs, m))  # (N, F)
+            row[m] = f
+            if m in STACKED:  # the env's history rule: a fresh episode repeats its first frame
+                h = history[m]
+                put = h.at[jnp.arange(num_envs), step % HISTORY].set(f)
+                h = jnp.where((step == 0)[:, None, None], f[:, None, :], put)
+                history[m] = h
+                feats[m] = jnp.take_along_axis(h, ((step[:, None] - lag_index[None, :]) % HISTORY)[:, :, None], 1)
+            else:
+                feats[m] = f
+        return feats, row, history
+
     # ------------------------------------------------------------------ one iteration
     def iteration(state: TrainState, _):
         key, k_explore, k_random, k_learn = jax.random.split(state.key, 4)
-        obs = pick(state.env.obs)
+        feats, row, history = observe(state)
 
         # act: epsilon-greedy over the lattice actions
-        greedy = jnp.argmax(q_values(state.params, obs), axis=-1)
+        greedy = jnp.argmax(head(state.params, state.frozen, feats), axis=-1)
         eps = epsilon(stage, state.iteration * num_envs)
         explore = jax.random.uniform(k_explore, (num_envs,)) < eps
         action = jnp.where(explore, jax.random.randint(k_random, (num_envs,), 0, num_actions), greedy)
 
         # step the envs (auto-reset) and store the transition
         env_state = venv.step(state.env, action)
-        m = env_state.metrics
-        buffer = replay.add(state.buffer, obs, state.env.info["step"], action,
-                            env_state.reward * stage.reward_scale, env_state.done, m["valid"])
+        m = env_state.env.metrics
+        buffer = replay.add(state.buffer, row, state.env.env.info["step"], action,
+                            env_state.env.reward * stage.reward_scale, env_state.env.done, m["valid"])
         if mesh is not None:  # keep the env axis split inside the loop body, too
             env_state = jax.lax.with_sharding_constraint(env_state, shardings.env)
             buffer = jax.lax.with_sharding_constraint(buffer, shardings.buffer)
@@ -272,7 +340,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             def one(carry, batch):
                 params, target, opt_state, grad_steps = carry
                 params, target, opt_state, grad_steps, loss, aux = update(
-                    params, target, opt_state, state.trainable, grad_steps, batch)
+                    params, target, opt_state, state.frozen, grad_steps, batch)
                 return (params, target, opt_state, grad_steps), (loss, aux["q_mean"])
 
             carry, (loss, q_mean) = jax.lax.scan(one, carry, batches)
@@ -286,21 +354,24 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         (params, target, opt_state, grad_steps), loss, q_mean = jax.lax.cond(ready, learn, skip, carry)
 
         valid = m["valid"]
+        reward = env_state.env.reward
         metrics = {
             "episode_done": m["episode_done"] & valid,
             **{k: m[k] for k in EPISODE_KEYS},
             "loss": loss,
             "q_mean": q_mean,
             "epsilon": eps,
-            "reward_mean": jnp.sum(jnp.where(valid, env_state.reward, 0.0)) / jnp.maximum(jnp.sum(valid), 1),
+            "reward_mean": jnp.sum(jnp.where(valid, reward, 0.0)) / jnp.maximum(jnp.sum(valid), 1),
             "invalid_frac": 1.0 - jnp.mean(valid.astype(jnp.float32)),
             **{k: jnp.sum(jnp.where(valid, m[k], 0.0)) / jnp.maximum(jnp.sum(valid), 1) for k in REWARD_TERM_KEYS},
         }
-        new_state = TrainState(params=params, target_params=target, opt_state=opt_state,
-                               trainable=state.trainable, buffer=buffer, env=env_state, key=key,
-                               iteration=state.iteration + 1, grad_steps=grad_steps)
+        new_state = state.replace(params=params, target_params=target, opt_state=opt_state, buffer=buffer,
+                                  env=env_state, features=history, key=key, iteration=state.iteration + 1,
+                                  grad_steps=grad_steps)
         return new_state, metrics
 
+    shapes = jax.eval_shape(init, jax.random.PRNGKey(0))
+    shardings = state_shardings(mesh, shapes) if mesh is not None else None
     traces = [0]  # per trainer (chex's counter is keyed by the definition site, shared by stages)
 
     def _chunk(state: TrainState):
@@ -326,13 +397,12 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             return sharding.put(state, shardings)
     update_jit = jax.jit(update)
 
-    def init_state(key, params=None, frozen=()):
+    def init_state(key, params=None):
         if params is None:
             params = jax.jit(lambda k: net.init(jax.random.split(k, 3)[1], dummy_observation(net_cfg))["params"])(key)
-        trainable = jax.tree.map(jnp.asarray, trainable_mask(params, tuple(frozen)))
         if mesh is not None:  # the inputs replicated on the mesh (they may sit on one device)
-            key, params, trainable = sharding.put((key, params, trainable), sharding.replicated(mesh))
-        return init_jit(key, params, trainable)
+            key, params = sharding.put((key, params), sharding.replicated(mesh))
+        return init_jit(key, params)
 
     def train(key):
         state = init_state(key)
@@ -342,5 +412,19 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             outs.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
-    return Trainer(init=init, init_state=init_state, chunk=chunk, train=train, loss_fn=loss_fn, update=update_jit, tx=tx, net=net,
-                   env=env, venv=venv, stage=stage, net_cfg=net_cfg, mesh=mesh, shardings=shardings, shard=shard)
+    return Trainer(init=init, init_state=init_state, chunk=chunk, train=train, loss_fn=loss_fn, update=update_jit,
+                   tx=tx, net=net, env=env, venv=venv, stage=stage, net_cfg=net_cfg, observe=jax.jit(observe),
+                   frozen=frozen, cached=cached,
+                   mesh=mesh, shardings=shardings, shard=shard)
+
+
+def state_shardings(mesh, like: TrainState) -> TrainState:
+    """The TrainState's shardings as a pytree prefix: env-axis leaves split over 'data'."""
+    rep, env_axis, rows = sharding.replicated(mesh), sharding.env_sharding(mesh), sharding.replay_sharding(mesh)
+    buf = like.buffer
+    buffer = buf.replace(frames=jax.tree.map(lambda _: rows, buf.frames), step=rows, action=rows, reward=rows,
+                         done=rows, valid=rows, total=rep)
+    env = VecState(env=env_axis, pool=rep)
+    return TrainState(params=rep, target_params=rep, frozen=rep, opt_state=rep, buffer=buffer, env=env,
+                      features=jax.tree.map(lambda _: env_axis, like.features), key=rep, iteration=rep,
+                      grad_steps=rep)

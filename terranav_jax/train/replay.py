@@ -11,8 +11,9 @@ callbacks) and keep the project free of another dependency.
 Layout: time-major rings of shape (T, num_envs, ...), T = capacity // num_envs rows.
 Row (t, e) holds what env e saw and did at vectorised step t:
 
-  frames[k]  the NEWEST frame of observation key k (pose (4,), depth (H, W)); the
-             current-frame keys (points (N, 3)) are stored as they are;
+  frames[k]  for a *stacked* key (one with a frame axis in the observation: raw pose (4,)
+             or depth (H, W), or a frozen encoder's features of a frame), the NEWEST frame;
+             the current-frame keys (points (N, 3), or their features) as they are;
   step       the env's episode step count of that observation (info["step"]);
   action, reward, done (episode ended by this transition), valid (VecEnv flag: False
              for a pending env's frozen step; such rows are never sampled).
@@ -29,6 +30,14 @@ R = sum_{k<n} gamma^k r_{t+k}, cut after the first done row, its `done` says whe
 episode ended within those n rows, and its `next_obs` is row t + n (masked out by done when
 the episode ended earlier). Rows of one episode are consecutive, so without a done in
 t..t+n-1 the rows t+1..t+n are that episode's. n = 1 is the one-step transition.
+
+Shared frames: with lags that are multiples of n (the default lags 9, 6, 3, 0 and n = 3),
+frame lag L + n of the next observation IS frame lag L of the observation (row
+t + n - min(L + n, s + n) = t - min(L, s), s the episode step of row t), so `sample` gathers
+only the next observation's other frames and `frame_plan` tells the learner which next
+frames it can take from the observation's (e.g. their features: each distinct frame is then
+encoded once). When the episode ends within the n rows the next observation is masked out
+of the target anyway.
 
 A row is sampled only when it is valid, rows up to t + n exist, and every frame it needs is
 still in the ring. Sampling is uniform over such rows, exactly (integer cumsum +
@@ -49,9 +58,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-STACKED_KEYS = ("pose", "depth")  # observation keys with a frame axis (newest last)
-
-
 @struct.dataclass
 class ReplayState:
     frames: dict  # key -> (T, N, ...) newest frame / current value per row
@@ -61,46 +67,43 @@ class ReplayState:
     done: jnp.ndarray  # (T, N) bool
     valid: jnp.ndarray  # (T, N) bool
     total: jnp.ndarray  # () int32, rows written so far (the ring position is total % T)
+    stacked: tuple = struct.field(pytree_node=False, default=())  # keys rebuilt over the frame lags
 
 
 def capacity_rows(buffer_size: int, num_envs: int) -> int:
     return max(1, buffer_size // num_envs)
 
 
-def init(obs_example: dict, num_envs: int, rows: int, frame_dtype=jnp.float16) -> ReplayState:
+def init(row_example: dict, num_envs: int, rows: int, stacked=(), dtypes: dict | None = None) -> ReplayState:
     """An empty ring of `rows` time rows for `num_envs` envs.
 
-    obs_example: ONE env's observation (no batch axis), e.g. {'pose': (4, 4), 'depth': (4, H, W)}.
-    Keys other than 'pose' are stored in `frame_dtype` (pose stays float32: it is tiny).
+    row_example: ONE env's row (no batch axis): the newest frame of each `stacked` key and the
+    current value of the others, e.g. {'pose': (4,), 'depth': (H, W), 'points': (N, 3)}.
+    dtypes: storage dtype per key (default float32), e.g. float16 for raw depth frames.
     """
-    frames = {}
-    for k, v in obs_example.items():
-        shape = v.shape[1:] if k in STACKED_KEYS else v.shape
-        dtype = jnp.float32 if k == "pose" else frame_dtype
-        frames[k] = jnp.zeros((rows, num_envs) + tuple(shape), dtype)
+    dtypes = dtypes or {}
+    frames = {k: jnp.zeros((rows, num_envs) + tuple(np.shape(v)), dtypes.get(k, jnp.float32))
+              for k, v in row_example.items()}
     z = lambda dt: jnp.zeros((rows, num_envs), dt)  # noqa: E731
     return ReplayState(frames=frames, step=z(jnp.int16), action=z(jnp.int32), reward=z(jnp.float32),
-                       done=z(bool), valid=z(bool), total=jnp.zeros((), jnp.int32))
+                       done=z(bool), valid=z(bool), total=jnp.zeros((), jnp.int32), stacked=tuple(stacked))
 
 
-def bytes_per_transition(obs_example: dict, frame_dtype=np.float16) -> int:
+def bytes_per_transition(row_example: dict, dtypes: dict | None = None) -> int:
     """Bytes one row costs (see the module docstring)."""
+    dtypes = dtypes or {}
     n = 4 + 4 + 2 + 1 + 1
-    for k, v in obs_example.items():
-        shape = v.shape[1:] if k in STACKED_KEYS else v.shape
-        itemsize = 4 if k == "pose" else np.dtype(frame_dtype).itemsize
-        n += int(np.prod(shape)) * itemsize
+    for k, v in row_example.items():
+        n += int(np.prod(np.shape(v))) * np.dtype(dtypes.get(k, np.float32)).itemsize
     return n
 
 
-def add(buf: ReplayState, obs: dict, step, action, reward, done, valid) -> ReplayState:
-    """Write one vectorised step: obs is the batched env observation the actions were taken in."""
+def add(buf: ReplayState, row: dict, step, action, reward, done, valid) -> ReplayState:
+    """Write one vectorised step: `row` holds each key's newest frame / current value (N, ...)
+    of the observation the actions were taken in."""
     rows = buf.step.shape[0]
     i = buf.total % rows
-    frames = {}
-    for k, arr in buf.frames.items():
-        new = obs[k][:, -1] if k in STACKED_KEYS else obs[k]
-        frames[k] = arr.at[i].set(new.astype(arr.dtype))
+    frames = {k: arr.at[i].set(row[k].astype(arr.dtype)) for k, arr in buf.frames.items()}
     return buf.replace(
         frames=frames,
         step=buf.step.at[i].set(jnp.minimum(step, np.iinfo(np.int16).max).astype(jnp.int16)),
@@ -145,18 +148,48 @@ def _n_step_return(buf: ReplayState, t_logical, env, n_step: int, gamma: float):
     return ret, ~alive
 
 
+def frame_plan(lags: Sequence[int], n_step: int) -> tuple:
+    """For each frame j of the next observation (lags[j]), the index of the observation's frame
+    that is the same frame (lag lags[j] - n_step), or None when it is a new one."""
+    lags = tuple(lags)
+    return tuple(lags.index(lag - n_step) if lag - n_step in lags else None for lag in lags)
+
+
+def _gather(buf: ReplayState, k, t_logical, env, src=None, dtype=jnp.float32):
+    rows = buf.step.shape[0]
+    arr = buf.frames[k]
+    if src is None:
+        return arr[t_logical % rows, env].astype(dtype)
+    return arr[src % rows, env[:, None]].astype(dtype)  # (B, F, ...)
+
+
+def _frame_rows(buf: ReplayState, t_logical, env, lags):
+    """(B, F) logical rows of frames `lags` of the observations at rows t (clamped to the
+    episode's first row, as the env's history is)."""
+    s = buf.step[t_logical % buf.step.shape[0], env].astype(jnp.int32)
+    return jnp.stack([t_logical - jnp.minimum(lag, s) for lag in lags], axis=1)
+
+
 def _observation(buf: ReplayState, t_logical, env, lags, dtype=jnp.float32):
     """Rebuild the observation dict at logical rows t for envs `env` (both (B,))."""
-    rows = buf.step.shape[0]
-    s = buf.step[t_logical % rows, env].astype(jnp.int32)
-    obs = {}
-    for k, arr in buf.frames.items():
-        if k in STACKED_KEYS:
-            src = jnp.stack([t_logical - jnp.minimum(lag, s) for lag in lags], axis=1)  # (B, F)
-            obs[k] = arr[src % rows, env[:, None]].astype(dtype)  # (B, F, ...)
-        else:
-            obs[k] = arr[t_logical % rows, env].astype(dtype)
-    return obs
+    src = _frame_rows(buf, t_logical, env, lags)
+    return {k: _gather(buf, k, t_logical, env, src if k in buf.stacked else None, dtype) for k in buf.frames}
+
+
+def _next_observation(buf: ReplayState, obs: dict, t_next, env, lags, n_step: int, dtype=jnp.float32):
+    """The observation at rows t + n, its shared frames taken from `obs` (see frame_plan)."""
+    plan = frame_plan(lags, n_step)
+    new = [j for j, i in enumerate(plan) if i is None]
+    src = _frame_rows(buf, t_next, env, [lags[j] for j in new])
+    out = {}
+    for k in buf.frames:
+        if k not in buf.stacked:
+            out[k] = _gather(buf, k, t_next, env, None, dtype)
+            continue
+        fresh = _gather(buf, k, t_next, env, src, dtype)
+        frames = [obs[k][:, plan[j]] if plan[j] is not None else fresh[:, new.index(j)] for j in range(len(lags))]
+        out[k] = jnp.stack(frames, axis=1)
+    return out
 
 
 def sample(buf: ReplayState, key, batch_size: int, lags: Sequence[int], n_step: int = 1,
@@ -179,9 +212,10 @@ def sample(buf: ReplayState, key, batch_size: int, lags: Sequence[int], n_step: 
     t_log, _ = _logical_times(buf)
     t = t_log[phys]
     reward, done = _n_step_return(buf, t, env, n_step, gamma)
+    obs = _observation(buf, t, env, lags)
     return {
-        "obs": _observation(buf, t, env, lags),
-        "next_obs": _observation(buf, t + n_step, env, lags),
+        "obs": obs,
+        "next_obs": _next_observation(buf, obs, t + n_step, env, lags, n_step),
         "action": buf.action[phys, env],
         "reward": reward,
         "done": done,

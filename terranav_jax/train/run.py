@@ -36,10 +36,10 @@ import jax.numpy as jnp
 import numpy as np
 import yaml
 
-from terranav_jax.nets import init_params, load_modules, param_shapes, trainable_mask
+from terranav_jax.nets import init_params, load_modules, param_shapes
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint, to_dict
-from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS, Trainer, make_train
+from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS, Trainer, make_train, split_params
 from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
 
 ITER_KEYS = ("loss", "q_mean", "epsilon", "reward_mean", "invalid_frac") + REWARD_TERM_KEYS
@@ -285,16 +285,14 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
     trainer = trainer or make_train(stage, net_cfg)
     key = restart_key(cfg, index, restart or 0)
     k_init, k_params = jax.random.split(key)
-    frozen = tuple(stage.freeze)
     ckpt = ckpt_lib.StageCheckpointer(stage_directory(run_dir, stage, restart))
     if resume and ckpt.latest_step() is not None:
-        params_like = param_shapes(net_cfg)
-        like = jax.eval_shape(trainer.init, k_init, params_like, trainable_mask(params_like, frozen))
+        like = jax.eval_shape(trainer.init, k_init, param_shapes(net_cfg))
         state, meta = ckpt.restore(like)
         state = trainer.shard(state)  # onto the trainer's devices (sharded over several)
     else:
         params = initial_params(run_dir, cfg, stage, net_cfg, k_params)
-        state = trainer.init_state(k_init, params, frozen)
+        state = trainer.init_state(k_init, params)
         meta = {"iteration": 0, "wall_s": 0.0, "train_s": 0.0}
     return trainer, state, meta, ckpt
 
@@ -397,16 +395,14 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         ckpt.save(it, state, {"iteration": it, "env_steps": it * n_envs, "stage": stage.name,
                               "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s})
 
-    def evaluate(num, key):
-        recs = evaluate_policy(trainer.env, trainer.net, state.params, key, num)
+    def evaluate(num, key):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
+        recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=stage.eval_episodes)
         return recs, summarize(recs)
 
     best = BestParams(stage_dir) if stage.select_best else None
 
     if stage.eval_episodes:  # compile the greedy evaluation in a thread while training runs
-        evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.params, eval_key(cfg, index))
-    if stage.screen_episodes and stage.eval_every:
-        evaluator(trainer.env, trainer.net, stage.screen_episodes).compile_async(state.params, screen_key(cfg, index))
+        evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.full_params(), eval_key(cfg, index))
 
     bar = None
     if progress:
@@ -449,7 +445,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 if should_validate(stage, best, screen):
                     _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
                     logger.evaluation(iteration, summary, split="val")
-                    kept = best is not None and best.offer(iteration, summary, state.params)
+                    kept = best is not None and best.offer(iteration, summary, state.full_params())
                     msg += ("" if screen is None else ",") + (
                         f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
                         + (" (best so far: kept)" if kept else ""))
@@ -478,11 +474,12 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     if best is not None:  # the last parameters compete too, on the same validation episodes
         _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
         logger.evaluation(iteration, summary, split="val")
-        best.offer(iteration, summary, state.params)
+        best.offer(iteration, summary, state.full_params())
         selected = dict(best.info)
         if selected["iteration"] != iteration:
-            chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.params)))
-            state = state.replace(params=chosen, target_params=chosen)
+            chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.full_params())))
+            trainable, _ = split_params(chosen, trainer.frozen)
+            state = state.replace(params=trainable, target_params=trainable)
             save(iteration)  # the stage's result (what later stages load) holds the selected parameters
         print(f"[{label}] select_best: parameters of iteration {selected['iteration']} "
               f"(validation success {selected['success_rate']:.2f})", file=sys.stderr, flush=True)

@@ -1,0 +1,148 @@
+"""Evaluation episodes as a queue: a fixed number of env slots runs a list of episode keys.
+
+    fn = make_rollout(env, q_fn, capacity=100, slots=32, keep=4, max_steps=400)
+    records, qpos, worlds, loop_steps = fn(params, keys, lanes, n, scenario_params, policy_key)
+
+Episode i starts from `env.reset(keys[i], scenario_params with lane = lanes[i])` (lane -1: the
+scenario draws it) and runs greedy steps (argmax of `q_fn(params, obs, key, actions)`) with
+`env.transition` until its first `done` (the env's own rules: success, collision, overturn,
+out of bounds, blow-up, or its scenario's max_steps). `slots` envs step together in one
+jitted `lax.while_loop`; when an episode ends, its slot takes the next key (at most
+`resets_per_step` slots per step start an episode, in a `lax.cond` that costs nothing when
+none ends), so no slot steps a finished episode while others run, and the loop ends when
+all `n` episodes have ended. Episode i's outcome depends only on its key (each env of a
+vmapped batch steps on its own), so it is the same whichever slot runs it, whatever `slots`.
+
+`n` is traced (at most `capacity`, the length of `keys`), so every evaluation of one env and
+network (screens of 20 episodes, validations and tests of 100) shares ONE compiled program.
+
+Records (per episode, arrays of `capacity`; entries >= n are zero): the outcome flags
+(`OUTCOMES`), episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
+start_distance and final_distance (m to the goal), the per-term reward sums r_<term>_sum
+(`REWARD_TERMS`), and finished. `qpos` (keep, max_steps + 1, nq): the trajectories of
+episodes 0 .. keep-1, the final pose repeated after the episode's end; `worlds`: those
+episodes' worlds.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from terranav_jax.env.rewards import TERMS
+
+OUTCOMES = ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup", "strike")
+REWARD_TERMS = tuple(f"r_{t}" for t in TERMS)  # r_dis, r_target, r_obs, r_col, r_rp
+
+
+def default_slots(capacity: int) -> int:
+    """Env slots for a queue of `capacity` episodes: a third of them, at least 16 (or all)."""
+    return int(min(capacity, max(16, -(-capacity // 3))))
+
+
+def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, keep: int = 0,
+                 max_steps: int | None = None, resets_per_step: int | None = None):
+    """The jitted queue rollout (module docstring). `max_steps` sizes the kept trajectories
+    (default: the env scenario's); `resets_per_step` defaults to a quarter of the slots."""
+    E = int(capacity)
+    S = int(min(E, slots or default_slots(E)))
+    K = int(min(keep, E))
+    T = int(max_steps if max_steps is not None else env.scenario.max_steps)
+    R = int(max(1, min(S, resets_per_step or -(-S // 4))))
+
+    def start(keys, lanes, sparams):
+        return jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
+
+    def run(params, keys, lanes, n, sparams, pkey):
+        n = jnp.minimum(jnp.asarray(n, jnp.int32), E)
+        first = jnp.arange(S, dtype=jnp.int32)
+        states = start(keys[:S], lanes[:S], sparams)
+        ep = jnp.where(first < n, first, -1)  # the episode each slot runs (-1: none)
+        zf, zb = jnp.zeros((E,), jnp.float32), jnp.zeros((E,), bool)
+        rec = {**{k: zb for k in OUTCOMES}, "episode_return": zf, "episode_length": zf, "travelled": zf,
+               "speed_sum": zf, "start_distance": zf, "final_distance": zf, "finished": zb,
+               **{f"{t}_sum": zf for t in REWARD_TERMS}}
+        slot_ep = jnp.where(ep >= 0, ep, E)
+        rec["start_distance"] = rec["start_distance"].at[slot_ep].set(states.metrics["distance_to_goal"], mode="drop")
+        acc = {k: jnp.zeros((S,), jnp.float32) for k in ("speed",) + REWARD_TERMS}
+        traj = jnp.zeros((K, T + 1) + states.data.qpos.shape[1:], jnp.float32)
+        world_like = jax.tree.map(lambda x: jnp.zeros((K,) + x.shape[1:], x.dtype), states.info["world"])
+        kept = jnp.where((ep >= 0) & (ep < K), ep, K)
+        traj = traj.at[kept, 0].set(states.data.qpos, mode="drop")
+        worlds = jax.tree.map(lambda w, s: w.at[kept].set(s, mode="drop"), world_like, states.info["world"])
+        carry = dict(states=states, ep=ep, waiting=jnp.zeros((S,), bool), next_ep=jnp.minimum(n, S), rec=rec,
+                     acc=acc, traj=traj, worlds=worlds, done_count=jnp.zeros((), jnp.int32),
+                     t=jnp.zeros((), jnp.int32), key=pkey)
+        # every episode ends within its max_steps; slots waiting for a reset slot add a few steps
+        limit = (E // S + 2) * (T + 1) + E
+
+        def cond(c):
+            return (c["done_count"] < n) & (c["t"] < limit)
+
+        def body(c):
+            states, ep = c["states"], c["ep"]
+            key, k_act = jax.random.split(c["key"])
+            action = jnp.argmax(q_fn(params, states.obs, k_act, env.actions), axis=-1).astype(jnp.int32)
+            new = jax.vmap(env.transition)(states, action)
+            m = new.metrics
+            live = ep >= 0
+            ends = live & new.done
+            acc = {"speed": c["acc"]["speed"] + m["speed"], **{t: c["acc"][t] + m[t] for t in REWARD_TERMS}}
+            # the finished episodes' records
+            at = jnp.where(ends, ep, E)
+            r = dict(c["rec"])
+            for k in OUTCOMES:
+                r[k] = r[k].at[at].set(m[k], mode="drop")
+            for k in ("episode_return", "episode_length", "travelled"):
+                r[k] = r[k].at[at].set(m[k], mode="drop")
+            r["final_distance"] = r["final_distance"].at[at].set(m["distance_to_goal"], mode="drop")
+            r["speed_sum"] = r["speed_sum"].at[at].set(acc["speed"], mode="drop")
+            for t in REWARD_TERMS:
+                r[f"{t}_sum"] = r[f"{t}_sum"].at[at].set(acc[t], mode="drop")
+            r["finished"] = r["finished"].at[at].set(True, mode="drop")
+            kept = jnp.where(live & (ep < K), ep, K)
+            traj = c["traj"].at[kept, jnp.minimum(new.info["step"], T)].set(new.data.qpos, mode="drop")
+            # slots whose episode ended take the next keys
+            need = ends | c["waiting"]
+            rank = jnp.cumsum(need) - 1
+            free = n - c["next_ep"]
+            take = need & (rank < jnp.minimum(free, R))
+            n_take = jnp.sum(take, dtype=jnp.int32)
+            new_ep = c["next_ep"] + rank
+
+            def start_episodes(args):
+                states, r, traj, worlds = args
+                idx = jnp.nonzero(take, size=R, fill_value=S)[0]
+                eps = jnp.where(idx < S, new_ep[jnp.minimum(idx, S - 1)], E)
+                safe = jnp.minimum(eps, E - 1)
+                fresh = start(keys[safe], lanes[safe], sparams)
+                states = jax.tree.map(lambda s, f: s.at[idx].set(f, mode="drop"), states, fresh)
+                r = dict(r)
+                r["start_distance"] = r["start_distance"].at[eps].set(fresh.metrics["distance_to_goal"], mode="drop")
+                k_at = jnp.where(eps < K, eps, K)
+                traj = traj.at[k_at, 0].set(fresh.data.qpos, mode="drop")
+                worlds = jax.tree.map(lambda w, f: w.at[k_at].set(f, mode="drop"), worlds, fresh.info["world"])
+                return states, r, traj, worlds
+
+            states, r, traj, worlds = jax.lax.cond(n_take > 0, start_episodes, lambda a: a,
+                                                   (new, r, traj, c["worlds"]))
+            acc = {k: jnp.where(take | ends, 0.0, v) for k, v in acc.items()}
+            ep = jnp.where(take, new_ep, jnp.where(ends, -1, ep))
+            left = free - n_take  # episodes not started yet
+            return dict(states=states, ep=ep, waiting=need & ~take & (left > 0), next_ep=c["next_ep"] + n_take, rec=r,
+                        acc=acc, traj=traj, worlds=worlds, done_count=c["done_count"] + jnp.sum(ends, dtype=jnp.int32),
+                        t=c["t"] + 1, key=key)
+
+        out = jax.lax.while_loop(cond, body, carry)
+        rec = dict(out["rec"])
+        rec["speed_mean"] = rec.pop("speed_sum") / jnp.maximum(rec["episode_length"], 1.0)
+        # after its end, a kept trajectory repeats its final pose
+        length = rec["episode_length"][:K].astype(jnp.int32) if K else jnp.zeros((0,), jnp.int32)
+        steps = jnp.arange(T + 1)
+        last = jnp.take_along_axis(out["traj"], jnp.minimum(length, T)[:, None, None], axis=1)
+        traj = jnp.where((steps[None, :] > length[:, None])[:, :, None], last, out["traj"])
+        return rec, traj, out["worlds"], out["t"]
+
+    return jax.jit(run)
