@@ -169,13 +169,12 @@ def _find_stage(checkpoint: str | os.PathLike, stage: str | None):
                         f"folder (with checkpoints/)")
     if not (run_dir / "config.yaml").exists():
         raise EvalError(f"--checkpoint: {str(run_dir)!r} has no config.yaml (the stage's network is unknown)")
-    import yaml
-
     from terranav_jax.train.config import ConfigError, build_config
+    from terranav_jax.train.files import RunFileError, read_yaml
 
     try:
-        cfg = build_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
-    except ConfigError as e:
+        cfg = build_config(read_yaml(run_dir / "config.yaml"))
+    except (ConfigError, RunFileError) as e:
         raise EvalError(f"--checkpoint: {run_dir / 'config.yaml'}: {e}") from None
     names = [s.name for s in cfg.stages]
     if name is None:
@@ -215,7 +214,7 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
     env_cfg = dataclasses.replace(env_cfg, auto_reset=False)
     try:
         params = ckpt_lib.load_params(stage_dir)
-    except (FileNotFoundError, ValueError, KeyError) as e:
+    except (ckpt_lib.CheckpointError, FileNotFoundError, ValueError, KeyError) as e:
         raise EvalError(f"--checkpoint {checkpoint}: cannot read the parameters of {stage_dir}: {e}") from None
     net = QNetwork(net_cfg)
     keys = tuple(observation_shapes(net_cfg))
@@ -295,8 +294,12 @@ class EvalResult:
         npz = path.with_suffix(".npz")
         meta = dict(self.meta, npz=npz.name)
         self.meta = meta
+        if npz == path:
+            raise EvalError(f"{path}: the JSON file would overwrite its own .npz sidecar; use another name")
         np.savez_compressed(npz, qpos=self.qpos, episode_length=self.records["episode_length"], **self.worlds)
-        path.write_text(json.dumps(self.to_json(), indent=1))
+        from terranav_jax.train.files import write_text
+
+        write_text(path, json.dumps(self.to_json(), indent=1))
         return path, npz
 
 
@@ -423,7 +426,12 @@ def _parse_set(items: list[str]) -> dict:
         if "=" not in text:
             raise EvalError(f"--set {text!r}: expected key=value (e.g. max_steps=50)")
         k, v = text.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        try:
+            out[k.strip()] = yaml.safe_load(v)
+        except yaml.YAMLError as e:
+            from terranav_jax.train.files import yaml_problem
+
+            raise EvalError(f"--set {text!r}: the value is not valid YAML ({yaml_problem(e)})") from None
     return out
 
 
@@ -468,6 +476,9 @@ def main(argv=None) -> int:
                 raise EvalError(f"--policy {policy_name} takes no --checkpoint")
             policy = baseline_policy(policy_name, args.reward or "R")
         overrides = _parse_set(args.set)
+        if args.json and Path(args.json).suffix == ".npz":
+            raise EvalError(f"--json {args.json!r}: the trajectories go to the .npz beside the JSON file; "
+                            f"name the JSON file something else (e.g. {Path(args.json).with_suffix('.json')})")
         enable_compilation_cache()
         env = make_eval_env(args.scenario, policy, args.protocol, overrides)
         result = evaluate(args.scenario, policy, args.episodes, args.seed, args.protocol, overrides,

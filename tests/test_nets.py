@@ -177,9 +177,11 @@ def test_adaptive_avg_pool_uses_pytorch_bins():
     assert adaptive_avg_pool(jnp.ones((2, 7, 7, 4)), 7).shape == (2, 7, 7, 4)
 
 
-@pytest.mark.parametrize("size,kernel,stride,padding", [(50, 3, 4, 1), (13, 3, 2, 1), (51, 3, 4, 1), (9, 3, 3, 2)])
+@pytest.mark.parametrize("size,kernel,stride,padding", [(50, 3, 4, 1), (13, 3, 2, 1), (51, 3, 4, 1), (9, 3, 3, 2),
+                                                       (7, 3, 1, 1), (8, 1, 2, 0), (100, 3, 2, 1)])
 def test_conv_matches_flax_conv(size, kernel, stride, padding):
-    # our Conv takes a patch + matmul path when stride >= kernel; it must equal nn.Conv
+    # our Conv is patches + one matmul (reshape when stride >= kernel, strided slices otherwise);
+    # it must equal nn.Conv (XLA's convolution)
     x = jnp.asarray(np.random.default_rng(1).normal(size=(2, size, size + 1, 3)), jnp.float32)
     ours, reference = Conv(5, kernel, stride, padding), nn.Conv(5, (kernel, kernel), stride, padding=padding)
     variables = jax.tree.map(

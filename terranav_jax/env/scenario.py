@@ -24,6 +24,7 @@ from flax import struct
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
 MAX_FEATURES = 8  # slots per terrain feature kind (slopes, boulders, pits, ponds)
 FEATURE_WINDOW = 40  # cells of the patch each terrain feature is drawn on (terrain.py)
+FLOAT32_LIMIT = 1e6  # any scenario number beyond this is a typo (and would overflow float32 sums)
 
 
 class ScenarioError(ValueError):
@@ -129,6 +130,8 @@ def _check_scalar(key: str, value, kind=float, low=None, high=None):
     value = kind(value)
     if not math.isfinite(value):
         raise ScenarioError(f"{key}: must be finite, got {value!r}")
+    if abs(value) > FLOAT32_LIMIT:
+        raise ScenarioError(f"{key}: {value!r} is too large (scenario numbers become float32; at most {FLOAT32_LIMIT:g})")
     if low is not None and value < low:
         raise ScenarioError(f"{key}: {value} is below the minimum {low}")
     if high is not None and value > high:
@@ -236,7 +239,16 @@ def parse_override(text: str):
     if "=" not in text:
         raise ScenarioError(f"override {text!r}: expected key=value")
     key, raw = text.split("=", 1)
-    return tuple(key.strip().split(".")), yaml.safe_load(raw)
+    try:
+        return tuple(key.strip().split(".")), yaml.safe_load(raw)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"override {text!r}: the value is not valid YAML ({_yaml_problem(e)})") from None
+
+
+def _yaml_problem(e: Exception) -> str:
+    problem = getattr(e, "problem", None) or str(e).strip().splitlines()[0]
+    mark = getattr(e, "problem_mark", None)
+    return f"{problem} at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else problem
 
 
 def set_nested(data: dict, path: tuple[str, ...], value) -> dict:
@@ -257,7 +269,10 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None, **wor
     if not path.exists():
         known = sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
         raise ScenarioError(f"scenario {str(name_or_path)!r} not found (shipped: {', '.join(known)})")
-    data = yaml.safe_load(path.read_text()) or {}
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: not valid YAML: {_yaml_problem(e)}") from None
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: top level must be a mapping")
     data.setdefault("name", path.stem)

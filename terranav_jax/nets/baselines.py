@@ -63,7 +63,7 @@ class VGG16Encoder(nn.Module):
                 x = max_pool(x, 2, 2)
             else:
                 convs += 1
-                x = nn.relu(nn.Conv(scaled(layer, self.width), (3, 3), padding=1, name=f"conv{convs}")(x))
+                x = nn.relu(Conv(scaled(layer, self.width), 3, 1, 1, name=f"conv{convs}")(x))
         x = adaptive_avg_pool(x, self.pool_size).reshape(x.shape[0], -1)
         x = nn.relu(nn.Dense(self.fc, name="fc0")(x))
         x = nn.relu(nn.Dense(self.fc, name="fc1")(x))
@@ -76,10 +76,10 @@ class BasicBlock(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        y = nn.relu(nn.Conv(self.features, (3, 3), self.stride, padding=1, name="conv0")(x))
-        y = nn.Conv(self.features, (3, 3), padding=1, kernel_init=nn.initializers.zeros, name="conv1")(y)
+        y = nn.relu(Conv(self.features, 3, self.stride, 1, name="conv0")(x))
+        y = Conv(self.features, 3, 1, 1, kernel_init=nn.initializers.zeros, name="conv1")(y)
         if x.shape[-1] != self.features or self.stride != 1:
-            x = nn.Conv(self.features, (1, 1), self.stride, name="project")(x)
+            x = Conv(self.features, 1, self.stride, 0, name="project")(x)
         return nn.relu(x + y)
 
 
@@ -90,11 +90,11 @@ class Bottleneck(nn.Module):
     @nn.compact
     def __call__(self, x):
         out = 4 * self.features
-        y = nn.relu(nn.Conv(self.features, (1, 1), name="conv0")(x))
-        y = nn.relu(nn.Conv(self.features, (3, 3), self.stride, padding=1, name="conv1")(y))
-        y = nn.Conv(out, (1, 1), kernel_init=nn.initializers.zeros, name="conv2")(y)
+        y = nn.relu(Conv(self.features, 1, 1, 0, name="conv0")(x))
+        y = nn.relu(Conv(self.features, 3, self.stride, 1, name="conv1")(y))
+        y = Conv(out, 1, 1, 0, kernel_init=nn.initializers.zeros, name="conv2")(y)
         if x.shape[-1] != out or self.stride != 1:
-            x = nn.Conv(out, (1, 1), self.stride, name="project")(x)
+            x = Conv(out, 1, self.stride, 0, name="project")(x)
         return nn.relu(x + y)
 
 

@@ -76,6 +76,21 @@ class NetConfig:
             raise ValueError(f"image_encoder {self.image_encoder!r} not in {IMAGE_ENCODERS}")
         if len(self.conv_channels) != len(self.conv_strides):
             raise ValueError("conv_channels and conv_strides must have the same length")
+        for name in ("pose_hidden", "conv_channels", "conv_strides", "image_size", "tnet_channels", "tnet_fc",
+                     "point_channels", "laser_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or any(not isinstance(v, int) or isinstance(v, bool) or v < 1 for v in sizes):
+                raise ValueError(f"{name}: every size must be an integer >= 1, got {list(sizes)}")
+        for name in ("num_frames", "pose_dim", "conv_kernel", "pool_size", "image_fc", "image_features", "num_points",
+                     "num_beams", "lstm_hidden", "head_hidden"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name}: must be an integer >= 1, got {v!r}")
+        if not isinstance(self.conv_padding, int) or self.conv_padding < 0:
+            raise ValueError(f"conv_padding: must be an integer >= 0, got {self.conv_padding!r}")
+        for name in ("depth_scale", "baseline_width"):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
         if self.num_actions is None:
             from terranav_jax.actions import lattice_actions  # cached after the first call
 

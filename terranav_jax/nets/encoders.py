@@ -7,7 +7,7 @@ reshaping of frames and leading dimensions. Images are NHWC.
 from __future__ import annotations
 
 import functools
-from typing import Sequence
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -44,33 +44,37 @@ def adaptive_avg_pool(x: jnp.ndarray, size: int) -> jnp.ndarray:
 
 
 class Conv(nn.Module):
-    """Square conv with nn.Conv's parameters ('kernel' HWIO, 'bias') and symmetric padding.
+    """Square conv with nn.Conv's parameters ('kernel' HWIO, 'bias') and symmetric padding,
+    computed as patches and one matmul (no XLA convolution).
 
-    When stride >= kernel the windows do not overlap, so the conv is exactly a reshape into
-    patches and one matmul; XLA's CPU conv is ~4x slower than that for the cpu preset's
-    single-channel stride-4 first layer. Otherwise it is lax's conv.
+    Why: XLA:CPU runs a convolution (and its gradient) inside a while loop ~12x slower than at
+    the top level, and the trainer runs every iteration inside `lax.scan` (measured: the
+    image stage's 16 updates per iteration took 1.5 s in a scan against 0.3 s unrolled). A
+    matmul in a loop keeps its speed. When stride >= kernel the windows do not overlap and the
+    patches are a reshape; otherwise they are kernel^2 strided slices.
     """
 
     features: int
     kernel: int = 3
     stride: int = 1
     padding: int = 1
+    kernel_init: Callable = nn.initializers.lecun_normal()
 
     @nn.compact
     def __call__(self, x):  # (B, H, W, C)
         k, s, p = self.kernel, self.stride, self.padding
-        kernel = self.param("kernel", nn.initializers.lecun_normal(), (k, k, x.shape[-1], self.features))
+        kernel = self.param("kernel", self.kernel_init, (k, k, x.shape[-1], self.features))
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
-        if s < k:
-            y = jax.lax.conv_general_dilated(
-                x, kernel, (s, s), [(p, p), (p, p)], dimension_numbers=("NHWC", "HWIO", "NHWC")
-            )
-            return y + bias
         batch, height, width, channels = x.shape
         out_h, out_w = (height + 2 * p - k) // s + 1, (width + 2 * p - k) // s + 1
-        x = jnp.pad(x, ((0, 0), (p, max(0, s * out_h - height - p)), (p, max(0, s * out_w - width - p)), (0, 0)))
-        x = x[:, : s * out_h, : s * out_w].reshape(batch, out_h, s, out_w, s, channels)[:, :, :k, :, :k]
-        patches = x.transpose(0, 1, 3, 2, 4, 5).reshape(batch, out_h, out_w, k * k * channels)
+        if s >= k:
+            x = jnp.pad(x, ((0, 0), (p, max(0, s * out_h - height - p)), (p, max(0, s * out_w - width - p)), (0, 0)))
+            x = x[:, : s * out_h, : s * out_w].reshape(batch, out_h, s, out_w, s, channels)[:, :, :k, :, :k]
+            patches = x.transpose(0, 1, 3, 2, 4, 5).reshape(batch, out_h, out_w, k * k * channels)
+        else:
+            x = jnp.pad(x, ((0, 0), (p, p), (p, p), (0, 0)))
+            cols = [x[:, di:di + s * (out_h - 1) + 1:s, dj:dj + s * (out_w - 1) + 1:s] for di in range(k) for dj in range(k)]
+            patches = jnp.concatenate(cols, axis=-1)  # (di, dj, c) order, as the HWIO kernel
         return patches @ kernel.reshape(k * k * channels, self.features) + bias
 
 

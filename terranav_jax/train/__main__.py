@@ -17,7 +17,9 @@ def main(argv=None) -> int:
                "(iterations=1000), or one stage (stages.0.batch_size=64, stages.stage2_image.num_envs=8)",
     )
     parser.add_argument("--config", help="YAML config (default: configs/curriculum.yaml)")
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run exactly")
+    parser.add_argument("--resume", metavar="RUN_DIR",
+                        help="continue an interrupted run exactly (key=value overrides: only keys such as "
+                             "iterations or lr that a checkpoint allows to change)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--dry-run", action="store_true", help="validate and print the resolved config, then exit")
     parser.add_argument("overrides", nargs="*", metavar="key=value")
@@ -29,11 +31,12 @@ def main(argv=None) -> int:
 
     try:
         if args.resume:
-            if args.config or args.overrides:
-                raise ConfigError("--resume continues a run with its saved config; drop --config and overrides")
+            if args.config:
+                raise ConfigError("--resume continues a run with its saved config (plus key=value overrides, "
+                                  "e.g. a larger iterations or a smaller lr); drop --config")
             from terranav_jax.train.run import read_run_config
 
-            cfg = read_run_config(args.resume)
+            cfg = read_run_config(args.resume, args.overrides)
         else:
             cfg = load_config(args.config, args.overrides)
     except ConfigError as e:
@@ -43,7 +46,9 @@ def main(argv=None) -> int:
         print(yaml.safe_dump(to_dict(cfg), sort_keys=False))
         return 0
 
-    from terranav_jax.train.run import describe, enable_compilation_cache, run
+    from terranav_jax.train.checkpoint import CheckpointError
+    from terranav_jax.train.files import RunFileError
+    from terranav_jax.train.run import TrainingDiverged, describe, enable_compilation_cache, run
 
     enable_compilation_cache()
     try:
@@ -51,6 +56,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
+    except (TrainingDiverged, CheckpointError, RunFileError) as e:
+        print(f"[train] stopped: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\n[train] aborted without saving", file=sys.stderr)
         return 130

@@ -69,16 +69,49 @@ def unflatten(like, flat: dict):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+class CheckpointError(RuntimeError):
+    """No readable checkpoint where one was expected, or one cannot be written; names the folder."""
+
+
+ITEMS = ("params", "state", "meta")
+
+
+def complete_steps(directory) -> list[int]:
+    """The steps under a `checkpoints/` folder that orbax finished writing (a numeric folder
+    with orbax's `_CHECKPOINT_METADATA` and all three items), oldest first. Orbax writes into a
+    temporary folder and renames it when done, so a kill mid-save leaves no such folder."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    steps = []
+    for p in directory.iterdir():
+        if p.is_dir() and p.name.isdigit() and (p / "_CHECKPOINT_METADATA").is_file() \
+                and all((p / item).is_dir() for item in ITEMS):
+            steps.append(int(p.name))
+    return sorted(steps)
+
+
+def _warn(msg: str) -> None:
+    import sys
+
+    print(f"[checkpoint] {msg}", file=sys.stderr, flush=True)
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text.splitlines()[0] if text else ''}"
+
+
 class StageCheckpointer:
     def __init__(self, stage_dir, max_to_keep: int = 2):
         self.directory = Path(stage_dir).resolve() / "checkpoints"
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
                                                enable_async_checkpointing=False)
-        self.manager = ocp.CheckpointManager(self.directory, options=options,
-                                             item_names=("params", "state", "meta"))
+        self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=ITEMS)
 
     def latest_step(self):
-        return self.manager.latest_step()
+        steps = complete_steps(self.directory)
+        return steps[-1] if steps else None
 
     def save(self, step: int, state, meta: dict) -> None:
         host = jax.device_get(state)
@@ -88,41 +121,68 @@ class StageCheckpointer:
             state=ocp.args.StandardSave(flatten(host)),
             meta=ocp.args.JsonSave(meta),
         )
-        if int(step) in self.manager.all_steps():  # select_best rewrites a stage's last step
-            self.manager.delete(int(step))
-        self.manager.save(int(step), args=args, force=True)
-        self.manager.wait_until_finished()
+        try:
+            if int(step) in self.manager.all_steps():  # select_best rewrites a stage's last step
+                self.manager.delete(int(step))
+            self.manager.save(int(step), args=args, force=True)
+            self.manager.wait_until_finished()
+        except Exception as e:  # noqa: BLE001 - orbax / tensorstore report a full disk in several types
+            raise CheckpointError(f"{self.directory}: cannot write the checkpoint of step {step} ({_first_line(e)}); "
+                                  f"the earlier ones are intact: free the space and --resume") from None
 
-    def restore(self, like, step: int | None = None):
-        """(state, meta) of `step` (default: latest), into the structure of `like`."""
-        step = self.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
+    def restore(self, like, step: int | None = None, check_meta=None):
+        """(state, meta) of `step` (default: the newest readable one), into the structure of
+        `like`. A checkpoint that cannot be read is reported and the previous retained one is
+        tried; `check_meta(meta, step)` may refuse a checkpoint (its exception propagates)."""
+        steps = [step] if step is not None else complete_steps(self.directory)[::-1]
+        if not steps:
+            raise CheckpointError(f"{self.directory}: no complete checkpoint")
         abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in flatten(like).items()}
-        out = self.manager.restore(step, args=ocp.args.Composite(
-            state=ocp.args.StandardRestore(abstract), meta=ocp.args.JsonRestore()))
-        return unflatten(like, out["state"]), out["meta"]
+        errors = []
+        for s in steps:
+            try:
+                meta = self.manager.restore(s, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+            except Exception as e:  # noqa: BLE001 - any orbax / IO failure: try the previous step
+                errors.append(f"step {s}: {_first_line(e)}")
+                _warn(f"{self.directory}/{s} is unreadable ({_first_line(e)}); trying an earlier step")
+                continue
+            if check_meta is not None:
+                check_meta(meta, s)
+            try:
+                out = self.manager.restore(s, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))
+                return unflatten(like, out["state"]), meta
+            except Exception as e:  # noqa: BLE001
+                errors.append(f"step {s}: {_first_line(e)}")
+                _warn(f"{self.directory}/{s} is unreadable ({_first_line(e)}); trying an earlier step")
+        raise CheckpointError(f"{self.directory}: no readable checkpoint ({'; '.join(errors)})")
 
     def close(self):
         self.manager.close()
 
 
+def read_meta(stage_dir, step: int) -> dict:
+    """The JSON meta item of one checkpoint (a small read: no arrays)."""
+    directory = Path(stage_dir).resolve() / "checkpoints"
+    with ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(create=False),
+                               item_names=ITEMS) as mngr:
+        return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+
+
 def load_params(stage_dir, step: int | None = None) -> dict:
-    """The online parameters saved in a stage directory (its latest checkpoint by default)."""
+    """The online parameters saved in a stage directory: its newest readable checkpoint by
+    default (an unreadable one is reported and the previous retained one used)."""
     directory = Path(stage_dir).resolve() / "checkpoints"
+    steps = [step] if step is not None else complete_steps(directory)[::-1]
+    if not steps:
+        raise CheckpointError(f"{directory}: no complete checkpoint")
+    errors = []
     with ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(create=False),
-                               item_names=("params", "state", "meta")) as mngr:
-        step = mngr.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {directory}")
-        out = mngr.restore(step, args=ocp.args.Composite(params=ocp.args.StandardRestore()))
-    return jax.tree.map(np.asarray, out["params"])
-
-
-def read_meta(stage_dir, step: int | None = None) -> dict:
-    directory = Path(stage_dir).resolve() / "checkpoints"
-    with ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(create=False),
-                               item_names=("params", "state", "meta")) as mngr:
-        step = mngr.latest_step() if step is None else step
-        out = mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
-    return out["meta"]
+                               item_names=ITEMS) as mngr:
+        for s in steps:
+            try:
+                out = mngr.restore(s, args=ocp.args.Composite(params=ocp.args.StandardRestore()))
+                return jax.tree.map(np.asarray, out["params"])
+            except Exception as e:  # noqa: BLE001
+                errors.append(f"step {s}: {_first_line(e)}")
+                _warn(f"{directory}/{s} is unreadable ({_first_line(e)}); trying an earlier step")
+    raise CheckpointError(f"{directory}: no readable checkpoint ({'; '.join(errors)})")

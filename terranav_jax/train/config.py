@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import typing
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,9 @@ CONFIG_DIR = REPO_ROOT / "configs"
 DEFAULT_CONFIG = CONFIG_DIR / "curriculum.yaml"
 NET_MODULES = ("pose", "image", "point", "laser", "rgb", "policy")
 TRAIN_MODALITIES = ("pose", "image", "point", "laser", "rgb")  # laser / rgb: the Table VII baselines
+
+
+NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")  # run and stage names: folder names, never '.' or '..'
 
 
 class ConfigError(ValueError):
@@ -476,8 +480,10 @@ def _check_same_sensor(cfg: RunConfig, stage: StageConfig, source: StageConfig, 
 
 
 def stage_dir_has_checkpoint(path: Path) -> bool:
-    ckpt = path / "checkpoints"
-    return ckpt.is_dir() and any(p.name.isdigit() for p in ckpt.iterdir())
+    """Whether a stage folder holds at least one complete checkpoint (checkpoint.complete_steps)."""
+    from terranav_jax.train.checkpoint import complete_steps
+
+    return bool(complete_steps(Path(path) / "checkpoints"))
 
 
 def _positive(path, value, allow_zero=False):
@@ -492,14 +498,15 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
 
     if cfg.net_preset not in ("paper", "cpu"):
         raise ConfigError(f"net_preset: unknown preset {cfg.net_preset!r}; choose from ['cpu', 'paper']")
-    if not cfg.name or "/" in cfg.name:
-        raise ConfigError(f"name: must be a non-empty name without '/', got {cfg.name!r}")
+    if not NAME_RE.fullmatch(cfg.name or ""):
+        raise ConfigError(f"name: must be letters, digits, '_' or '-' (it names the run's folder), got {cfg.name!r}")
     names = [s.name for s in cfg.stages]
     spec = ModelSpec()
     for i, st in enumerate(cfg.stages):
         p = f"stages[{i}]({st.name})"
-        if not st.name or "/" in st.name or st.name.isdigit():
-            raise ConfigError(f"{p}.name: must be a non-numeric name without '/', got {st.name!r}")
+        if not NAME_RE.fullmatch(st.name or "") or st.name.isdigit():
+            raise ConfigError(f"{p}.name: must be letters, digits, '_' or '-', not only digits (it names the stage's "
+                              f"folder), got {st.name!r}")
         if names.count(st.name) > 1:
             raise ConfigError(f"{p}.name: stage name {st.name!r} is used twice")
         # task

@@ -359,6 +359,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             "episode_done": m["episode_done"] & valid,
             **{k: m[k] for k in EPISODE_KEYS},
             "loss": loss,
+            "updated": ready,  # gradient steps ran in this iteration (loss is NaN when not)
             "q_mean": q_mean,
             "epsilon": eps,
             "reward_mean": jnp.sum(jnp.where(valid, reward, 0.0)) / jnp.maximum(jnp.sum(valid), 1),

@@ -20,8 +20,8 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
 from __future__ import annotations
 
 import csv
+import dataclasses
 import datetime as _dt
-import json
 import math
 import os
 import shutil
@@ -38,6 +38,7 @@ import yaml
 
 from terranav_jax.nets import init_params, load_modules, param_shapes
 from terranav_jax.train import checkpoint as ckpt_lib
+from terranav_jax.train import files
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint, to_dict
 from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS, Trainer, make_train, split_params
 from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
@@ -87,6 +88,10 @@ class StopFlag:
 
 
 # ---------------------------------------------------------------- run directory
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or inf: the run stops without saving the chunk that diverged."""
+
+
 def new_run_dir(cfg: RunConfig) -> Path:
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -97,7 +102,7 @@ def new_run_dir(cfg: RunConfig) -> Path:
         n += 1
         run_dir = out / f"{cfg.name}-{stamp}-{n}"
     run_dir.mkdir(parents=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     link = out / f"{cfg.name}-latest"
     try:
         if link.is_symlink() or link.exists():
@@ -108,15 +113,75 @@ def new_run_dir(cfg: RunConfig) -> Path:
     return run_dir
 
 
-def read_run_config(run_dir) -> RunConfig:
-    from terranav_jax.train.config import build_config, validate
+def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
+    """A run's saved config.yaml, with `overrides` (key=value) applied and written back: a resumed
+    stage checks that its checkpoint's config allows the change (`check_resume_config`)."""
+    from terranav_jax.train.config import apply_overrides, build_config, validate
 
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
         raise ConfigError(f"--resume: {str(run_dir)!r} has no config.yaml (not a run directory)")
-    cfg = build_config(yaml.safe_load(path.read_text()))
+    try:
+        data = files.read_yaml(path)
+    except files.RunFileError as e:
+        raise ConfigError(str(e)) from None
+    try:
+        cfg = build_config(apply_overrides(data, overrides or []))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
     validate(cfg, check_sources=True)
+    if overrides:  # refuse what no checkpoint allows before anything is written or compiled
+        check_resume(Path(run_dir), cfg)
+        files.write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
     return cfg
+
+
+def check_resume(run_dir: Path, cfg: RunConfig) -> None:
+    """`check_resume_config` for every unfinished stage (and restart) of a run that has a
+    checkpoint, against its newest one."""
+    for i, stage in enumerate(cfg.stages):
+        if (run_dir / stage.name / "done.json").exists():
+            continue
+        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.restarts)]
+        for d in dirs:
+            steps = ckpt_lib.complete_steps(d / "checkpoints")
+            if not steps or (d / "done.json").exists():
+                continue
+            try:
+                meta = ckpt_lib.read_meta(d, steps[-1])
+            except Exception:  # noqa: BLE001 - unreadable: the restore reports it and falls back
+                continue
+            check_resume_config(meta.get("stage_config"), stage_record(cfg, stage), f"stages[{i}]({stage.name})",
+                                steps[-1])
+
+
+# Keys a resumed stage may change against its checkpoint; every other key fixes the state's
+# shapes (num_envs, buffer_size, the network, the sensors) or what the saved steps meant.
+RESUME_MAY_CHANGE = ("iterations", "lr", "lr_end", "max_grad_norm", "eval_every", "eval_episodes", "screen_episodes",
+                     "screen_margin", "checkpoint_every", "success_bar", "select_best", "restarts")
+
+
+def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
+    """What a checkpoint remembers of its stage's config: every stage key and the network."""
+    import json
+
+    record = to_dict(dataclasses.replace(cfg, stages=(stage,)))["stages"][0]
+    record["net"] = dataclasses.asdict(net_config(cfg, stage))
+    return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
+
+
+def check_resume_config(saved: dict | None, current: dict, where: str, step: int) -> None:
+    """ConfigError naming the keys when a resumed stage's config differs from its checkpoint's
+    in anything but RESUME_MAY_CHANGE."""
+    if saved is None:  # a checkpoint from before configs were recorded: the restore checks shapes
+        return
+    changed = sorted(k for k in set(saved) | set(current)
+                     if k not in RESUME_MAY_CHANGE and saved.get(k) != current.get(k))
+    if changed:
+        shown = "; ".join(f"{k}: {saved.get(k)!r} in the checkpoint, {current.get(k)!r} now" for k in changed)
+        raise ConfigError(f"{where}: --resume: the checkpoint at iteration {step} was made with another config "
+                          f"({shown}). Only {', '.join(RESUME_MAY_CHANGE)} may change on resume; start a new run "
+                          f"for the rest")
 
 
 def source_dir(run_dir: Path, cfg: RunConfig, src: str) -> Path:
@@ -130,13 +195,23 @@ class CsvLog:
         self.path = path
         self.fields = fields
         if keep_until is not None and path.exists():
-            # resume: drop rows written after the checkpoint we continue from
-            with path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(float(r["iteration"])) <= keep_until]
-            with path.open("w", newline="") as f:
-                w = csv.DictWriter(f, fields)
-                w.writeheader()
-                w.writerows(rows)
+            # resume: drop rows written after the checkpoint we continue from (and a last row a
+            # kill cut short), then rewrite the file atomically
+            import io
+
+            rows = []
+            with path.open(newline="") as f:
+                for r in csv.DictReader(f):
+                    try:
+                        if None not in r.values() and int(float(r["iteration"])) <= keep_until:
+                            rows.append(r)
+                    except (KeyError, TypeError, ValueError):
+                        continue
+            buf = io.StringIO()
+            w = csv.DictWriter(buf, fields, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+            files.write_text(path, buf.getvalue())
         elif path.exists():
             path.unlink()
         new = not path.exists()
@@ -146,8 +221,12 @@ class CsvLog:
             self.writer.writeheader()
 
     def write(self, rows):
-        self.writer.writerows(rows)
-        self.file.flush()
+        try:
+            self.writer.writerows(rows)
+            self.file.flush()
+        except OSError as e:
+            raise files.RunFileError(f"{self.path}: cannot write ({e.strerror or e}); the checkpoints are intact: "
+                                     f"free the space and --resume") from None
 
     def close(self):
         self.file.close()
@@ -243,7 +322,10 @@ def initial_params(run_dir: Path, cfg: RunConfig, stage: StageConfig, net_cfg, k
         path = source_dir(run_dir, cfg, src)
         if not stage_dir_has_checkpoint(path):
             raise ConfigError(f"stages.{stage.name}.load.{module}: no checkpoint at {str(path)!r}")
-        source = ckpt_lib.load_params(path)
+        try:
+            source = ckpt_lib.load_params(path)
+        except ckpt_lib.CheckpointError as e:
+            raise ConfigError(f"stages.{stage.name}.load.{module}: {e}") from None
         try:
             params = load_modules(params, source, [module])
         except (KeyError, ValueError) as e:
@@ -288,7 +370,15 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
     ckpt = ckpt_lib.StageCheckpointer(stage_directory(run_dir, stage, restart))
     if resume and ckpt.latest_step() is not None:
         like = jax.eval_shape(trainer.init, k_init, param_shapes(net_cfg))
-        state, meta = ckpt.restore(like)
+        where = f"stages[{index}]({stage.name})"
+
+        def matches(meta, step):  # refuse a changed config before restoring its arrays
+            check_resume_config(meta.get("stage_config"), stage_record(cfg, stage), where, step)
+
+        try:
+            state, meta = ckpt.restore(like, check_meta=matches)
+        except ckpt_lib.CheckpointError as e:
+            raise ConfigError(f"{where}: {e}") from None
         state = trainer.shard(state)  # onto the trainer's devices (sharded over several)
     else:
         params = initial_params(run_dir, cfg, stage, net_cfg, k_params)
@@ -329,7 +419,7 @@ class BestParams:
     def __init__(self, stage_dir: Path):
         self.dir = stage_dir / "best"
         self.info_path = stage_dir / "best.json"
-        self.info = json.loads(self.info_path.read_text()) if self.info_path.exists() else None
+        self.info = files.read_json(self.info_path) if self.info_path.exists() else None
         old = self.dir.with_name("best.old")
         if not self.dir.exists() and old.exists():  # interrupted between the two renames of `offer`
             old.rename(self.dir)
@@ -358,9 +448,7 @@ class BestParams:
         tmp.rename(self.dir)
         self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
                      "episode_return_mean": float(summary["episode_return_mean"])}
-        tmp_info = self.info_path.with_suffix(".tmp")
-        tmp_info.write_text(json.dumps(self.info))
-        os.replace(tmp_info, self.info_path)
+        files.write_json(self.info_path, self.info)
         if old.exists():
             shutil.rmtree(old)
         return True
@@ -391,9 +479,12 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     trained_s = 0.0  # this session's time in chunks (includes the first chunk's compile)
     steady = {"s": 0.0, "steps": 0}  # chunks after the first of this session: throughput without compiles
 
+    record = stage_record(cfg, stage)
+
     def save(it):
         ckpt.save(it, state, {"iteration": it, "env_steps": it * n_envs, "stage": stage.name,
-                              "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s})
+                              "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s,
+                              "stage_config": record})
 
     def evaluate(num, key):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
         recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=stage.eval_episodes)
@@ -423,6 +514,13 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 steady["steps"] += stage.chunk_iterations * n_envs
             trained_s += dt
             first = iteration + 1
+            bad = np.asarray(metrics["updated"]) & ~np.isfinite(np.asarray(metrics["loss"]))
+            if bad.any():  # stop before anything of this chunk is saved: the last checkpoint stays good
+                logger.close()
+                raise TrainingDiverged(
+                    f"{label}: the loss is not finite at iteration {first + int(np.argmax(bad))}; the last good "
+                    f"checkpoint is iteration {ckpt.latest_step() or 0}. Continue from it with a smaller step, e.g. "
+                    f"python -m terranav_jax.train --resume {run_dir} stages.{stage.name}.lr={stage.lr / 3:.3g}")
             iteration = int(state.iteration)
             logger.chunk(metrics, first, grad_steps, wall_before + time.time() - t_start)
             if bar is not None:
@@ -506,26 +604,13 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         result["eval_s"] = time.time() - t_eval
         result["success_bar"] = stage.success_bar
         result["passed_bar"] = bool(summary["success_rate"] >= stage.success_bar)
-        (stage_dir / "eval_final.json").write_text(_json(
-            {"summary": summary, "records": {k: v.tolist() for k, v in recs.items()}}))
+        files.write_json(stage_dir / "eval_final.json",
+                         {"summary": summary, "records": {k: v.tolist() for k, v in recs.items()}})
     result["wall_s"] = wall_before + time.time() - t_start
-    (stage_dir / "done.json").write_text(_json(result))
+    files.write_json(stage_dir / "done.json", result)
     logger.close()
     ckpt.close()
     return result
-
-
-def _json(obj) -> str:
-    """Strict JSON: NaN and inf become null."""
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        return v
-    return json.dumps(clean(obj), indent=1)
 
 
 def describe(result: dict) -> str:
@@ -561,13 +646,13 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     for r in range(stage.restarts):
         done = stage_directory(run_dir, stage, r) / "done.json"
         if done.exists():
-            results.append(json.loads(done.read_text()))
+            results.append(files.read_json(done))
             continue
         result = run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r)
         if result.get("interrupted"):
             return result
         print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
-        results.append(json.loads(done.read_text()))  # as a resumed run reads it (NaN -> null)
+        results.append(files.read_json(done))  # as a resumed run reads it (NaN -> null)
         if stop.requested:
             return {"stage": stage.name, "interrupted": True, "restart": r}
     score = [(res["selected"]["success_rate"], res["selected"]["episode_return_mean"], -r)
@@ -594,9 +679,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     })
     print(f"[{stage.name}] restarts: restart {best} kept (validation success "
           + ", ".join(f"{res['selected']['success_rate']:.2f}" for res in results) + ")", file=sys.stderr, flush=True)
-    tmp = stage_dir / "done.json.tmp"
-    tmp.write_text(_json(out))
-    os.replace(tmp, stage_dir / "done.json")
+    files.write_json(stage_dir / "done.json", out)
     return out
 
 
@@ -608,28 +691,31 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
     check_stage_paths(run_dir, cfg)
     results = {}
     summary_path = run_dir / "summary.json"
-    if summary_path.exists():
-        results = json.loads(summary_path.read_text()).get("stages", {})
+    if summary_path.exists():  # derived from the stages' done.json: rebuilt when unreadable
+        try:
+            results = files.read_json(summary_path).get("stages", {})
+        except files.RunFileError as e:
+            print(f"[train] {e}; rebuilding it from the stages' done.json", file=sys.stderr, flush=True)
     with StopFlag() as stop:
         for i, stage in enumerate(cfg.stages):
             done = run_dir / stage.name / "done.json"
             if done.exists():
-                results[stage.name] = json.loads(done.read_text())
+                results[stage.name] = files.read_json(done)
                 continue
             if stage.restarts > 1:
                 result = run_restarts(run_dir, cfg, i, stop, progress)
             else:
                 result = run_stage(run_dir, cfg, i, stop, progress)
             if result.get("interrupted"):
-                summary_path.write_text(_json({"run_dir": str(run_dir), "stages": results,
-                                                "interrupted_in": stage.name}))
+                files.write_json(summary_path, {"run_dir": str(run_dir), "stages": results,
+                                                "interrupted_in": stage.name})
                 return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
             results[stage.name] = result
             print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
-            summary_path.write_text(_json({"run_dir": str(run_dir), "stages": results}))
+            files.write_json(summary_path, {"run_dir": str(run_dir), "stages": results})
             if stop.requested:
                 return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
     total = sum(r["wall_s"] for r in results.values())
     out = {"run_dir": str(run_dir), "stages": results, "total_wall_s": total}
-    summary_path.write_text(_json(out))
+    files.write_json(summary_path, out)
     return out

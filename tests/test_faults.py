@@ -1,0 +1,243 @@
+"""Faults and bad input: a diverged loss, corrupt or truncated files, a changed config, bad names
+and values, a kill at any moment, a full disk. Each gets a one-line error naming what is wrong
+(exit 2 for bad input, 1 for a run that cannot go on) and nothing already saved is lost.
+
+The subprocess tests run `python -m terranav_jax.train` on the suite's tiny config (its chunk is
+read from the persistent compilation cache), so resume is checked across fresh processes.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+import yaml
+from tiny import CHUNK, tiny_config, tiny_data
+
+from terranav_jax.train import checkpoint as ckpt_lib
+from terranav_jax.train import files
+from terranav_jax.train.config import ConfigError, build_config, validate
+from terranav_jax.train.run import StopFlag, TrainingDiverged, read_run_config, run_stage
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def leaves_equal(a, b):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return jax.tree.structure(a) == jax.tree.structure(b) and all(
+        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def restored(trainer, stage_dir):
+    like = jax.device_get(trainer.init_state(jax.random.PRNGKey(0)))
+    return ckpt_lib.StageCheckpointer(stage_dir).restore(like)[0]
+
+
+# ---------------------------------------------------------------- a diverged loss
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tiny_trainer, tmp_path):
+    _, trainer = tiny_trainer
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK)
+    calls = [0]
+
+    def chunk(state):  # the second chunk diverges
+        state, m = trainer.chunk(state)
+        calls[0] += 1
+        if calls[0] == 2:
+            m = dict(m, loss=m["loss"].at[2].set(np.nan))
+        return state, m
+
+    with pytest.raises(TrainingDiverged, match=rf"a: the loss is not finite at iteration {CHUNK + 3}; the last good "
+                                               rf"checkpoint is iteration {CHUNK}.*lr="):
+        run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer._replace(chunk=chunk))
+    assert ckpt_lib.complete_steps(tmp_path / "run" / "a" / "checkpoints") == [CHUNK]
+    assert not (tmp_path / "run" / "a" / "done.json").exists()
+
+
+def test_resume_takes_a_smaller_lr_but_refuses_a_changed_shape(tiny_trainer, tmp_path):
+    _, trainer = tiny_trainer
+    run_dir = tmp_path / "run"
+    cfg = tiny_config(tmp_path, iterations=2 * CHUNK)
+    (run_dir).mkdir()
+    files.write_text(run_dir / "config.yaml", yaml.safe_dump(tiny_data(tmp_path, iterations=2 * CHUNK)))
+    stop = StopFlag()
+    stop.requested = True  # stop after the first chunk, as after a Ctrl-C
+    run_stage(run_dir, cfg, 0, stop, progress=False, trainer=trainer)
+    before = (run_dir / "config.yaml").read_text()
+    with pytest.raises(ConfigError, match=r"num_envs: 4 in the checkpoint, 8 now.*Only iterations, lr"):
+        read_run_config(run_dir, ["num_envs=8", "resets_per_step=2", "buffer_size=512"])
+    assert (run_dir / "config.yaml").read_text() == before  # a refused change is not written
+    cfg_lr = read_run_config(run_dir, ["stages.a.lr=3e-4", "iterations=18"])
+    assert cfg_lr.stages[0].lr == 3e-4 and "lr: 0.0003" in (run_dir / "config.yaml").read_text()
+    result = run_stage(run_dir, cfg_lr, 0, StopFlag(), progress=False, trainer=trainer)
+    assert result["iterations"] == 18
+
+
+# ---------------------------------------------------------------- checkpoints
+def test_corrupt_latest_checkpoint_falls_back_to_the_previous(tiny_trainer, tmp_path, capsys):
+    _, trainer = tiny_trainer
+    cfg = tiny_config(tmp_path, iterations=2 * CHUNK)
+    run_stage(tmp_path / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    ckpts = tmp_path / "run" / "a" / "checkpoints"
+    assert ckpt_lib.complete_steps(ckpts) == [CHUNK, 2 * CHUNK]
+    good = ckpt_lib.load_params(tmp_path / "run" / "a", CHUNK)
+    for f in (ckpts / str(2 * CHUNK) / "state").rglob("*"):  # truncate the newest state's data
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"")
+    for f in (ckpts / str(2 * CHUNK) / "params").rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"")
+    state = restored(trainer, tmp_path / "run" / "a")
+    assert int(state.iteration) == CHUNK
+    assert leaves_equal(ckpt_lib.load_params(tmp_path / "run" / "a"), good)
+    assert f"{ckpts}/{2 * CHUNK} is unreadable" in capsys.readouterr().err
+    # a numeric folder that orbax never finished is not a checkpoint; none readable is one line
+    (ckpts / "99").mkdir()
+    assert ckpt_lib.complete_steps(ckpts) == [CHUNK, 2 * CHUNK]
+    for f in (ckpts / str(CHUNK)).rglob("*"):
+        if f.is_file() and f.stat().st_size > 0:
+            f.write_bytes(b"")
+    with pytest.raises(ckpt_lib.CheckpointError, match=r"no readable checkpoint"):
+        ckpt_lib.load_params(tmp_path / "run" / "a")
+
+
+# ---------------------------------------------------------------- files and values
+def test_truncated_run_files_are_named(tmp_path):
+    (tmp_path / "done.json").write_text('{"stage": "a", "wall')
+    with pytest.raises(files.RunFileError, match=r"done.json: not valid JSON"):
+        files.read_json(tmp_path / "done.json")
+    (tmp_path / "config.yaml").write_text("name: x\nstages: [\n  - {name: a\n")
+    with pytest.raises(ConfigError, match=r"config.yaml: not valid YAML: .* at line \d+, column \d+"):
+        read_run_config(tmp_path)
+    files.write_json(tmp_path / "out.json", {"x": float("nan")})
+    assert files.read_json(tmp_path / "out.json") == {"x": None}
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatch):
+    target = tmp_path / "summary.json"
+    files.write_json(target, {"old": 1})
+
+    def full(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(files.RunFileError, match=r"summary.json: cannot write \(No space left on device\)"):
+        files.write_json(target, {"new": 2})
+    assert files.read_json(target) == {"old": 1} and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_bad_names_values_and_widths_are_refused(tmp_path):
+    for name in ("..", ".", "a/b", "a b", ""):
+        with pytest.raises(ConfigError, match=r"name: must be letters"):
+            cfg = build_config(tiny_data(tmp_path, stages=[{"name": name}]))
+            validate(cfg)
+    with pytest.raises(ConfigError, match=r"lstm_hidden: must be an integer >= 1, got 0"):
+        validate(build_config({**tiny_data(tmp_path), "net": {"lstm_hidden": 0}}))
+    with pytest.raises(ConfigError, match=r"pose_hidden: every size must be an integer >= 1"):
+        validate(build_config({**tiny_data(tmp_path), "net": {"pose_hidden": [8, -1]}}))
+    with pytest.raises(ConfigError, match=r"boulders.height\[1\]: 1e\+30 is too large"):
+        validate(build_config(tiny_data(tmp_path, scenario_overrides={"boulders.height": [0.5, 1e30]})))
+
+
+def test_malformed_scenario_yaml_and_evaluate_options_are_one_line(tmp_path, capsys):
+    from terranav_jax import evaluate as ev
+    from terranav_jax.env import ScenarioError, load_scenario
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("roughness: {amplitude: 0.1\nmax_steps: 10\n")
+    with pytest.raises(ScenarioError, match=r"bad.yaml: not valid YAML: .* at line"):
+        load_scenario(bad)
+    assert ev.main(["--policy", "straight", "--scenario", "flat_open", "--set", "max_steps=[1,"]) == 2
+    assert "--set 'max_steps=[1,': the value is not valid YAML" in capsys.readouterr().err
+    assert ev.main(["--policy", "straight", "--scenario", "flat_open", "--json", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "x.npz" in err and "sidecar" in err or "the trajectories go to the .npz" in err
+
+
+# ---------------------------------------------------------------- fresh processes, kills, a full disk
+def _cli(run_args, cwd, timeout=300, limit_bytes=None):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(REPO / ".cache" / "jax"))
+    pre = None
+    if limit_bytes is not None:
+        import resource
+
+        def pre():  # a full disk for this process: writes past limit_bytes fail with EFBIG
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+            resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return subprocess.Popen([sys.executable, "-m", "terranav_jax.train", "--no-progress", *run_args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=pre)
+
+
+def _config_file(tmp_path, **changes) -> Path:
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(tiny_data(tmp_path / "runs", **changes)))
+    return path
+
+
+def _run_dir(tmp_path) -> Path:
+    (d,) = [p for p in (tmp_path / "runs").iterdir() if not p.is_symlink()]
+    return d
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tiny_trainer, tmp_path_factory):
+    """The tiny stage run to 4 chunks in this process: the reference of the subprocess runs."""
+    _, trainer = tiny_trainer
+    d = tmp_path_factory.mktemp("whole")
+    cfg = tiny_config(d, iterations=4 * CHUNK)
+    run_stage(d / "run", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    return restored(trainer, d / "run" / "a")
+
+
+def test_killed_at_random_moments_resumes_to_the_uninterrupted_run(tiny_trainer, uninterrupted, tmp_path):
+    """SIGKILL at random moments (compiling, stepping, saving a checkpoint), then --resume in a new
+    process each time, until the run is done: the final state equals the uninterrupted run's."""
+    _, trainer = tiny_trainer
+    cfg = _config_file(tmp_path, iterations=4 * CHUNK)
+    rng = np.random.default_rng(0)
+    proc = _cli(["--config", str(cfg)], tmp_path)
+    kills = 0
+    for attempt in range(4):  # at most 3 kills, then it runs to the end
+        try:
+            proc.wait(timeout=float(rng.uniform(3.0, 9.0)) if attempt < 3 else 300)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            kills += 1
+        if proc.returncode == 0:
+            break
+        run_dir = _run_dir(tmp_path)
+        if not (run_dir / "config.yaml").exists():  # killed before the run folder was written
+            import shutil
+
+            shutil.rmtree(tmp_path / "runs")
+            proc = _cli(["--config", str(cfg)], tmp_path)
+        else:
+            proc = _cli(["--resume", str(run_dir)], tmp_path)
+    proc.wait(timeout=300)
+    assert proc.returncode == 0, proc.stderr.read()[-2000:]
+    assert kills >= 1
+    state = restored(trainer, _run_dir(tmp_path) / "a")
+    assert int(state.iteration) == 4 * CHUNK
+    assert leaves_equal(state, uninterrupted), "the killed and resumed run differs from the uninterrupted one"
+
+
+def test_a_full_disk_stops_cleanly_and_the_run_resumes(tiny_trainer, uninterrupted, tmp_path):
+    _, trainer = tiny_trainer
+    cfg = _config_file(tmp_path, iterations=4 * CHUNK)
+    proc = _cli(["--config", str(cfg)], tmp_path, limit_bytes=60_000)  # room for logs, not for a checkpoint
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, err[-2000:]
+    last = [ln for ln in err.splitlines() if ln.strip()][-1]  # (orbax logs its own traceback before)
+    assert last.startswith("[train] stopped:") and "cannot write" in last and "--resume" in last, err[-2000:]
+    proc = _cli(["--resume", str(_run_dir(tmp_path))], tmp_path)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err[-2000:]
+    state = restored(trainer, _run_dir(tmp_path) / "a")
+    assert leaves_equal(state, uninterrupted)
