@@ -162,7 +162,7 @@ def test_malformed_scenario_yaml_and_evaluate_options_are_one_line(tmp_path, cap
 
 # ---------------------------------------------------------------- fresh processes, kills, a full disk
 def _cli(run_args, cwd, timeout=300, limit_bytes=None):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(REPO / ".cache" / "jax"))
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir)
     pre = None
     if limit_bytes is not None:
         import resource

@@ -95,8 +95,7 @@ def result(tmp_path_factory):
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
     env["JAX_PLATFORMS"] = "cpu"
     env.setdefault("MUJOCO_GL", "egl")
-    cache = REPO / ".cache" / "jax"
-    cache.mkdir(parents=True, exist_ok=True)
+    cache = Path(jax.config.jax_compilation_cache_dir)  # conftest's
     d = tmp_path_factory.mktemp("sharded")
     npz = d / "sharded.npz"
     config = json.dumps(tiny_data(d))

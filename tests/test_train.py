@@ -241,30 +241,40 @@ def test_greedy_evaluation_records(tiny):
 def test_queue_evaluation_equals_one_env_per_episode(tiny):
     """The rollout's queue (3 slots for 7 episodes, one new episode per step: slots wait) gives
     exactly the per-episode records of one env per episode (7 slots, the evaluator before the
-    queue), and a 3-episode evaluation served by the same compiled program (capacity 7) gives
-    the first 3 of `split(key, 3)`'s episodes."""
+    queue); a 3-episode evaluation served by the same compiled program (capacity 7, traced n)
+    gives the first 3 of `split(key, 3)`'s episodes; the loop stops when the last episode ends.
+    Two compiled programs in all (compiles dominate this test)."""
     from terranav_jax.rollout import make_rollout
 
     _, trainer = tiny
     params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
-    key = jax.random.PRNGKey(8)
-    one_each = evaluate_policy(trainer.env, trainer.net, params, key, 7, slots=7)
-    queued = evaluate_policy(trainer.env, trainer.net, params, key, 7, slots=3)
-    assert one_each["finished"].all() and set(one_each) == set(queued)
-    for k in one_each:
-        np.testing.assert_array_equal(queued[k], one_each[k], err_msg=k)
-    assert one_each["success"].any() or one_each["timeout"].any()
-    few = evaluate_policy(trainer.env, trainer.net, params, key, 3, capacity=7, slots=3)
-    alone = evaluate_policy(trainer.env, trainer.net, params, key, 3, slots=3)
-    for k in alone:
-        np.testing.assert_array_equal(few[k], alone[k], err_msg=k)
-    # the loop stops when the last episode ends: 7 episodes of <= 12 steps over 3 slots
     q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
-    fn = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1)
-    keys = jax.random.split(key, 7)
-    _, _, _, steps = fn(params, keys, jnp.full((7,), -1, jnp.int32), 7, trainer.env.params, key)
-    lengths = one_each["episode_length"]
-    assert lengths.sum() / 3 <= int(steps) <= lengths.sum()
+    one_each = make_rollout(trainer.env, q, capacity=7, slots=7)
+    queue = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1)
+    key, lanes = jax.random.PRNGKey(8), jnp.full((7,), -1, jnp.int32)
+
+    def run(fn, n):
+        keys = jax.random.split(key, n)
+        keys = jnp.concatenate([keys, jnp.zeros((7 - n,) + keys.shape[1:], keys.dtype)])
+        rec, _, _, steps = fn(params, keys, lanes, jnp.int32(n), trainer.env.params, jax.random.PRNGKey(0))
+        return {k: np.asarray(v[:n]) for k, v in rec.items()}, int(steps)
+
+    alone, _ = run(one_each, 7)
+    queued, steps = run(queue, 7)
+    assert alone["finished"].all() and set(alone) == set(queued)
+    for k in alone:
+        np.testing.assert_array_equal(queued[k], alone[k], err_msg=k)
+    assert alone["success"].any() or alone["timeout"].any()
+    lengths = alone["episode_length"]  # 7 episodes over 3 slots: no slot idles until the slowest ends
+    assert lengths.sum() / 3 <= steps <= lengths.sum()
+    few, _ = run(queue, 3)
+    three, _ = run(one_each, 3)
+    for k in three:
+        np.testing.assert_array_equal(few[k], three[k], err_msg=k)
+    # the training-time evaluator is this rollout: same records for the same key
+    via_evaluator = evaluate_policy(trainer.env, trainer.net, params, key, 3, capacity=7, slots=3)
+    for k in three:
+        np.testing.assert_array_equal(via_evaluator[k], three[k], err_msg=k)
 
 
 def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
@@ -592,16 +602,18 @@ TINY_IMAGE = {"image_size": [14, 14], "conv_channels": [4, 4, 4], "conv_strides"
 
 def test_laser_and_rgb_modalities_train_round_trip(tmp_path):
     """The Laser-only / RGB-only baselines' modalities, in ONE tiny stage (one compile): the env
-    senses both, the replay stores them, the stage trains (learner updates happen), checkpoints
-    and evaluates, and the checkpoint loads back as a greedy policy that reads both. The
-    shipped laser_only / rgb_only configs and their variant names: test_baseline_configs_validate."""
+    senses both, the replay stores them, the stage trains (learner updates happen) and
+    checkpoints, and the checkpoint loads back as a greedy policy that reads both. (No evaluation
+    here: the rollout is the same for any observation dict, test_queue_evaluation_*; its compile
+    would double this test.) The shipped laser_only / rgb_only configs and their variant names:
+    test_baseline_configs_validate."""
     from terranav_jax.evaluate import checkpoint_policy
     from terranav_jax.train.config import to_dict
 
     if not jax.config.jax_compilation_cache_dir:
         enable_compilation_cache()
     cfg = tiny_config(tmp_path, modalities=["pose", "laser", "rgb"], reward="R", scenario="flat_obstacle",
-                      iterations=CHUNK, eval_episodes=2, stages=[{"name": "a", "net": {"use_lstm": False,
+                      iterations=CHUNK, eval_episodes=0, stages=[{"name": "a", "net": {"use_lstm": False,
                                                                                         **TINY_IMAGE}}])
     st = cfg.stages[0]
     net = net_config(cfg, st)
@@ -617,7 +629,6 @@ def test_laser_and_rgb_modalities_train_round_trip(tmp_path):
     with (tmp_path / "run" / "a" / "iterations.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == CHUNK and int(rows[-1]["grad_steps"]) > 0  # the learner did update
-    assert (tmp_path / "run" / "a" / "eval_final.json").exists()
     policy = checkpoint_policy(tmp_path / "run")
     assert {"laser", "rgb"} <= set(policy.obs_keys)
     assert policy.train_scenario == "flat_obstacle" and policy.run_name == "tiny"
