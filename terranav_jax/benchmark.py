@@ -42,14 +42,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from terranav_jax.compilation_cache import enable_compilation_cache
+
 MODES = ("physics", "depth", "points", "full")
 TRAIN_STAGES = {"pose": "stage1_pose.yaml", "full": "stage4_full.yaml"}
-
-
-def _enable_cache():
-    cache = Path(__file__).resolve().parents[1] / ".cache" / "jax"
-    cache.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(cache))
 
 
 def sensor_config(mode: str, preset: str = "paper"):
@@ -62,10 +58,11 @@ def sensor_config(mode: str, preset: str = "paper"):
     return SensorConfig.make(modalities, preset=preset)
 
 
-def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper"):
+def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper", wheel_contact: str = "mjx"):
     from terranav_jax.env import EnvConfig, make_env
 
-    return make_env(scenario, config=EnvConfig(sensors=sensor_config(mode, preset), auto_reset=False))
+    return make_env(scenario, config=EnvConfig(sensors=sensor_config(mode, preset), auto_reset=False,
+                                               wheel_contact=wheel_contact))
 
 
 def reset_peak_rss() -> bool:
@@ -342,6 +339,8 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", default=None, help="also write the markdown tables here")
     ap.add_argument("--plot", default=None)
     ap.add_argument("--no-native", action="store_true")
+    ap.add_argument("--wheel-contact", choices=("mjx", "closest"), default="mjx",
+                    help="MJX wheel-terrain collider of the env rows (EnvConfig.wheel_contact)")
     ap.add_argument("--train", action="store_true", help="also time the training loop")
     ap.add_argument("--train-stages", default="pose,full", help=f"from {sorted(TRAIN_STAGES)}")
     ap.add_argument("--train-envs", default=None,
@@ -386,15 +385,15 @@ def main(argv=None) -> int:
         odd = [n for n in sizes + (train_envs if args.train else []) if n % devices]
         if odd:
             ap.error(f"--devices {devices}: N={odd} not divisible by {devices} (use --devices auto)")
-    _enable_cache()
+    enable_compilation_cache()
     device = jax.devices()[0]
     out = {"host": platform.node(), "device": device.device_kind, "platform": device.platform,
            "device_count": len(jax.devices()), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-           "steps": args.steps, "results": [], "native": [], "training": []}
+           "steps": args.steps, "wheel_contact": args.wheel_contact, "results": [], "native": [], "training": []}
     print(markdown(out).splitlines()[0], flush=True)
     native = {}
     for mode in modes:
-        env = make_bench_env(mode, preset=args.preset)
+        env = make_bench_env(mode, preset=args.preset, wheel_contact=args.wheel_contact)
         for n in sizes:
             r = time_mjx(env, n, args.steps, devices=devices)
             r.pop("state")

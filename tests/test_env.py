@@ -83,12 +83,18 @@ def test_half_speed_half_turn_circles_with_radius_one_metre(flat_env, flat_step)
 
 
 # ---------------------------------------------------------------- against native MuJoCo
-def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env):
-    """MJX (with the one-contact-per-wheel collider, env/contact.py) against native mj_step (its
-    own multi-contact sphere-hfield collider) on 8 rugged worlds, 2 s of (0.8, 0.2) each: float32
-    against float64 over rough terrain diverge slowly, so the bound is on the spread: median gap
-    under 5 cm, none over 15 cm (MJX's own collider: median 3.1 cm, worst 15.7 cm over 20 worlds)."""
+@pytest.mark.parametrize("wheel_contact", ["mjx", "closest"])
+def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env, wheel_contact):
+    """MJX (its own sphere-hfield collider, the default, or one closest-point contact per wheel,
+    env/contact.py) against native mj_step (its own multi-contact collider) on 8 rugged worlds,
+    2 s of (0.8, 0.2) each: float32 against float64 over rough terrain diverge slowly, so the
+    bound is on the spread: median gap under 5 cm, none over 16 cm (over 20 worlds: MJX's own
+    collider median 3.1 / worst 15.7 cm, the closest-point one 3.8 / 10.3 cm)."""
+    import dataclasses
+
     env = rugged_env
+    if wheel_contact != env.config.wheel_contact:
+        env = make_env("rugged_obstacle", config=dataclasses.replace(env.config, wheel_contact=wheel_contact))
     step = jax.jit(env.transition)
     cmd = np.array([0.8, 0.2], np.float32)
     gaps, moved = [], []
@@ -103,8 +109,9 @@ def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env):
             integral = env.native_step(m, d, cmd, integral)
         gaps.append(np.linalg.norm(np.asarray(state.data.qpos[:3]) - d.qpos[:3]))
         moved.append(np.linalg.norm(d.qpos[:2] - start))
-    assert np.median(gaps) < 0.05 and max(gaps) < 0.15, gaps
+    assert np.median(gaps) < 0.05 and max(gaps) < 0.16, gaps
     assert min(moved) > 0.5, moved
+    assert state.data._impl.contact.dist.shape[0] == (16 if wheel_contact == "mjx" else 4)  # 4 wheels x contacts per wheel
 
 
 def test_to_mujoco_writes_terrain_and_obstacles(rugged_env):

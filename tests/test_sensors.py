@@ -371,6 +371,13 @@ def test_selection_when_more_survive_thins_coarse_to_fine():
             assert cover(idx) <= 2.5 * cover(f_idx)
             share = np.mean(f_idx >= n_lat)  # FPS's share of points on solids and outliers
             assert 0.5 * share <= np.mean(idx >= n_lat) <= 2.5 * share
+    # sampler="fps" takes FPS's own points instead (the paper's sampler)
+    fps_cfg = PointConfig(n_points=64, sampler="fps")
+    pts, mask = PT._stage_select(fps_cfg, jnp.asarray(P), jnp.asarray(keep), jnp.asarray(scale))
+    np.testing.assert_array_equal(np.asarray(pts), P[f_idx])
+    assert bool(mask.all())
+    with pytest.raises(ValueError, match="sampler must be 'select' or 'fps'"):
+        PointConfig(sampler="random")
 
 
 def test_chunked_and_one_wide_vmap_give_the_same_sensing():

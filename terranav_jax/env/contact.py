@@ -16,12 +16,20 @@ the two surfaces. Where a sphere touches two faces at once (a crease), the secon
 picked up at the next physics step instead of in the same one. Native MuJoCo (the oracle)
 keeps its own multi-contact collider; the tests compare the two on rough terrain.
 
-`install()` puts the collider into MJX's collision table for (HFIELD, SPHERE) pairs. The
-table is MJX's process-wide registry, so the choice holds for every MJX model of the process
-(this project only has wheels touching height fields). It is called by `UGVEnv`.
+It is an option, not the default (`EnvConfig.wheel_contact`: "mjx", MJX's own collider, or
+"closest", this one): it makes a physics step ~1.7x faster and passes the same oracle test, but
+stage 3 of the curriculum learnt much worse on it (validation 0.67 against 0.87 for the same
+keys, overturns 27 % of test episodes; docs/experiments.md, 2026-12-16), and why is not known.
+
+MJX reads its collision table (a process-wide registry) when it sizes a Data's contacts
+(`put_data`) and when it traces a step, so `wheel_contact(kind)` sets the (HFIELD, SPHERE)
+entry only while such a block runs; `UGVEnv` wraps both, so envs with either choice can live in
+one process.
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +38,9 @@ from mujoco.mjx._src.collision_convex import collider
 from mujoco.mjx._src.types import GeomType
 
 NCON = 1  # contacts per sphere-hfield pair
+KINDS = ("mjx", "closest")
+_PAIR = (GeomType.HFIELD, GeomType.SPHERE)
+_MJX_OWN = collision_driver._COLLISION_FUNC[_PAIR]  # MJX's own, as imported
 
 
 def _closest_on_triangle(p, a, b, c):
@@ -103,9 +114,17 @@ def hfield_sphere_closest(h, s, subgrid_size):
     return dist, pos, jax.vmap(math.make_frame)(normal @ h.mat.T)
 
 
-def install() -> None:
-    """Use `hfield_sphere_closest` for every (HFIELD, SPHERE) pair in MJX (idempotent)."""
-    collision_driver._COLLISION_FUNC[(GeomType.HFIELD, GeomType.SPHERE)] = hfield_sphere_closest
+@contextlib.contextmanager
+def wheel_contact(kind: str):
+    """MJX's sphere-hfield collider is `kind` ("mjx": its own; "closest": ours) inside the block."""
+    if kind not in KINDS:
+        raise ValueError(f"wheel_contact must be one of {KINDS}, got {kind!r}")
+    old = collision_driver._COLLISION_FUNC[_PAIR]
+    collision_driver._COLLISION_FUNC[_PAIR] = hfield_sphere_closest if kind == "closest" else _MJX_OWN
+    try:
+        yield
+    finally:
+        collision_driver._COLLISION_FUNC[_PAIR] = old
 
 
-__all__ = ["NCON", "hfield_sphere_closest", "install"]
+__all__ = ["KINDS", "NCON", "hfield_sphere_closest", "wheel_contact"]

@@ -62,6 +62,9 @@ class EnvConfig:
     actions: tuple[tuple[float, float], ...] | None = None  # None: the lattice action set
     auto_reset: bool = True
     terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
+    # Wheel-terrain contact in MJX: "mjx" (MJX's own collider, 4 contacts per wheel) or "closest"
+    # (one exact closest-point contact per wheel, env/contact.py: faster; stage 3 learnt worse)
+    wheel_contact: str = "mjx"
     # A terranav_jax.env.sensors.SensorConfig (e.g. SensorConfig.make(("depth", "points"))),
     # or None for pose only: only the enabled modalities are computed and observed.
     sensors: Any = None
@@ -145,10 +148,10 @@ class UGVEnv:
         self.scenario = scenario
         self.config = config
         self.params: ScenarioParams = to_params(scenario)
-        contact.install()  # one closest-point contact per wheel (contact.py)
         self.mj_model = vehicle.load_model(config.model)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
-        self._data0 = mjx.put_data(self.mj_model, mujoco.MjData(self.mj_model), impl="jax")
+        with contact.wheel_contact(config.wheel_contact):  # sizes the contacts (env/contact.py)
+            self._data0 = mjx.put_data(self.mj_model, mujoco.MjData(self.mj_model), impl="jax")
         self._chassis_body = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
         if config.actions is None:
             from terranav_jax.actions import lattice_actions
@@ -276,7 +279,8 @@ class UGVEnv:
             d, integ = carry
             speed, yaw_rate = body_rates(d.qpos, d.qvel)
             ctrl, integ = wheel_targets(cmd, speed, yaw_rate, integ, self.config.drive, dt)
-            d = mjx.step(model, d.replace(ctrl=ctrl))
+            with contact.wheel_contact(self.config.wheel_contact):  # while tracing the step
+                d = mjx.step(model, d.replace(ctrl=ctrl))
             return (d, integ), None
 
         (data, integral), _ = jax.lax.scan(substep, (data, integral), None, length=self._n_sub)

@@ -65,6 +65,7 @@ class StageConfig:
     reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
+    wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
     sensors: dict = dataclasses.field(default_factory=dict)  # sensor config overrides
     net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
     # modal separation
@@ -560,6 +561,8 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                               f"{st.iterations * st.num_envs} env steps (iterations x num_envs): it would never learn")
         if st.lr <= 0:
             raise ConfigError(f"{p}.lr: must be > 0, got {st.lr}")
+        if st.wheel_contact not in ("mjx", "closest"):
+            raise ConfigError(f"{p}.wheel_contact: must be 'mjx' or 'closest', got {st.wheel_contact!r}")
         if st.r_overturn > 0:
             raise ConfigError(f"{p}.r_overturn: a penalty, must be <= 0, got {st.r_overturn}")
         if st.lr_schedule not in ("constant", "linear"):

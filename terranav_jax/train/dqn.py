@@ -131,7 +131,7 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
         from terranav_jax.train.config import sensor_config
 
         sensors = sensor_config(sensed, stage.sensors)
-    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True)
+    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.wheel_contact)
 
 
 def make_stage_env(stage: StageConfig) -> UGVEnv:

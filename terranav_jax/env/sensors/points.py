@@ -81,6 +81,10 @@ class PointConfig:
     n_outliers: int = 8
     sor_k: int = 4
     sor_alpha: float = 1.0
+    # How N points are taken from the survivors: "select" (all of them by compaction when at most
+    # N survive, else the coarse-to-fine thinning of `select_points`) or "fps" (farthest-point
+    # sampling, the paper's: N sequential steps, the slow part of the cloud at paper size).
+    sampler: str = "select"
     env_chunk: int = 16  # envs per chunk of the map + SOR stage under vmap on CPU (GPU: the whole batch)
     select_chunk: int = 16  # envs per chunk of the point selection under vmap on CPU (GPU: the whole batch)
 
@@ -117,6 +121,8 @@ class PointConfig:
             raise ValueError("PointConfig.sor_k must be >= 1")
         if self.frame not in ("chassis", "heading"):
             raise ValueError(f"PointConfig.frame must be 'chassis' or 'heading', got {self.frame!r}")
+        if self.sampler not in ("select", "fps"):
+            raise ValueError(f"PointConfig.sampler must be 'select' or 'fps', got {self.sampler!r}")
         if not abs(float(self.box_forward)) <= float(self.box[0]):
             raise ValueError(f"PointConfig.box_forward must be in [-box[0], box[0]] = "
                              f"[{-self.box[0]}, {self.box[0]}] (the vehicle stays in its box), got {self.box_forward}")
@@ -552,7 +558,10 @@ def _stage_sor(cfg, hf, obstacles, chassis_pos, chassis_xmat, key):
 
 
 def _stage_select(cfg, P, keep, scale):
-    idx, n_valid = select_points(P, keep, scale, cfg.n_points)
+    if cfg.sampler == "fps":
+        idx, n_valid = farthest_point_sampling(P, keep, cfg.n_points)
+    else:
+        idx, n_valid = select_points(P, keep, scale, cfg.n_points)
     return P[idx].astype(jnp.float32), jnp.arange(cfg.n_points) < n_valid
 
 
