@@ -37,15 +37,10 @@ from terranav_jax.env.sensors import (  # noqa: E402
     render_depth,
     sense,
 )
+from terranav_jax.compilation_cache import enable_compilation_cache  # noqa: E402
 from terranav_jax.env.sensors.synthetic import random_world  # noqa: E402
 
 KINDS = tuple(int(k) for k in ModelSpec().obstacle_kinds)
-
-
-def _cache():
-    cache = Path(__file__).resolve().parents[1] / ".cache" / "jax"
-    cache.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(cache))
 
 
 def compare(fns: dict, args, reps: int) -> dict:
@@ -90,7 +85,7 @@ def main(argv=None):
     ap.add_argument("--variants", action="store_true", help="also time depth-camera trade-off settings")
     ap.add_argument("--env", action="store_true", help="also time the env: physics only vs + depth + points")
     args = ap.parse_args(argv)
-    _cache()
+    enable_compilation_cache()
     n = args.n
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     hf, obs, pos, R = jax.jit(jax.vmap(random_world))(keys)

@@ -58,6 +58,8 @@ from typing import Any, Callable
 import numpy as np
 
 from terranav_jax import metrics as M
+from terranav_jax.compilation_cache import enable_compilation_cache
+from terranav_jax.metrics import STUCK_PROGRESS, STUCK_WINDOW
 
 PROTOCOLS = ("random", "fixed_seed", "centreline")
 POLICIES = ("greedy", "random", "straight")
@@ -210,7 +212,8 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
     except (ConfigError, KeyError, ValueError) as e:
         raise EvalError(f"--checkpoint {checkpoint}: stage {st.name!r}: {e}") from None
     if reward is not None or r_goal is not None:
-        env_cfg = env_config_for(reward or st.reward, r_goal if r_goal is not None else st.r_goal, env_cfg.sensors)
+        env_cfg = dataclasses.replace(env_cfg, reward=env_config_for(
+            reward or st.reward, r_goal if r_goal is not None else st.r_goal).reward)
     env_cfg = dataclasses.replace(env_cfg, auto_reset=False)
     try:
         params = ckpt_lib.load_params(stage_dir)
@@ -232,18 +235,19 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
 _COMPILED: dict = {}
 
 
-def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int):
+def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int, stuck: tuple[int, float]):
     """The project's queue rollout (terranav_jax.rollout) for this env, policy and sizes, cached."""
     from terranav_jax.rollout import make_rollout
 
     try:
-        key = (env.config, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K)
+        key = (env.config, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K, stuck)
         hash(key)
     except TypeError:
-        key = (id(env), id(policy), n, T, K)
+        key = (id(env), id(policy), n, T, K, stuck)
     fn = _COMPILED.get(key)
     if fn is None:
-        fn = make_rollout(env, policy.apply, capacity=n, keep=K, max_steps=T)
+        fn = make_rollout(env, policy.apply, capacity=n, keep=K, max_steps=T, stuck_window=stuck[0],
+                          stuck_progress=stuck[1])
         _COMPILED[key] = fn
     return fn
 
@@ -351,11 +355,14 @@ def check_env(env, policy: Policy, params=None) -> None:
 
 def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, protocol: str = "random",
              overrides: dict | None = None, keep: int = KEEP_TRAJECTORIES, max_steps: int | None = None,
-             env=None, verbose: bool = False) -> EvalResult:
+             env=None, verbose: bool = False, stuck_window: int = STUCK_WINDOW,
+             stuck_progress: float = STUCK_PROGRESS, stop_stuck: bool = False) -> EvalResult:
     """Runs `episodes` greedy (or baseline) episodes of `policy` on `scenario` (name or YAML).
 
     `max_steps` caps the compiled loop (default: the scenario's own max_steps); pass the
-    largest max_steps of several scenarios to let them share one compile.
+    largest max_steps of several scenarios to let them share one compile. The stuck rule
+    (`stuck_window` steps without `stuck_progress` m of progress; `stop_stuck` ends such an
+    episode as a failure) is terranav_jax.rollout's.
     """
     import jax
 
@@ -363,6 +370,10 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
         raise EvalError(f"--episodes: must be >= 1, got {episodes}")
     if keep < 0:
         raise EvalError(f"--trajectories: must be >= 0, got {keep}")
+    if stuck_window < 1:
+        raise EvalError(f"--stuck-window: must be >= 1 step, got {stuck_window}")
+    if not stuck_progress > 0:
+        raise EvalError(f"--stuck-progress: must be > 0 m, got {stuck_progress}")
     seed_drawn = False
     if seed is None:
         if protocol == "random":
@@ -379,10 +390,11 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
     K = int(min(keep, episodes))
     t0 = time.time()
     keys, lanes = protocol_keys(env, protocol, episodes, seed)
-    fn = _compiled_rollout(env, policy, episodes, T, K)
+    fn = _compiled_rollout(env, policy, episodes, T, K, (int(stuck_window), float(stuck_progress)))
     pkey = jax.random.fold_in(jax.random.PRNGKey(seed), 7)
     lane_arg = np.full(episodes, -1, np.int32) if lanes is None else np.asarray(lanes, np.int32)
-    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, lane_arg, episodes, env.params, pkey))
+    rec, traj, world0, steps = jax.device_get(fn(policy.params, keys, lane_arg, episodes, env.params, pkey,
+                                                 bool(stop_stuck)))
     wall = time.time() - t0
     records = {k: np.asarray(v) for k, v in rec.items()}
     if lanes is not None:
@@ -396,7 +408,8 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
         "run_name": policy.run_name, "train_scenario": policy.train_scenario,
         "modalities": list(policy.modalities), "reward_terms": list(env.config.reward.terms),
         "r_goal": float(env.config.reward.r_goal), "control_dt": float(env.config.control_dt),
-        "max_steps": int(sc.max_steps), "loop_steps": int(steps), "all_finished": bool(records["finished"].all()),
+        "max_steps": int(sc.max_steps), "stuck_window": int(stuck_window), "stuck_progress": float(stuck_progress),
+        "stop_stuck": bool(stop_stuck), "loop_steps": int(steps), "all_finished": bool(records["finished"].all()),
         "wall_s": round(wall, 2),
     }
     if verbose:
@@ -406,18 +419,6 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
 
 
 # ---------------------------------------------------------------- CLI
-def enable_compilation_cache(min_compile_s: float = 1.0) -> None:
-    """JAX's persistent compilation cache in <repo>/.cache/jax (shared with the trainer and tests)."""
-    import jax
-
-    if jax.config.jax_compilation_cache_dir:  # already set up (e.g. by tests/conftest.py)
-        return
-    path = Path(__file__).resolve().parents[1] / ".cache" / "jax"
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
-
-
 def _parse_set(items: list[str]) -> dict:
     import yaml
 
@@ -442,6 +443,7 @@ def format_metrics(m: dict) -> str:
         lines.append(f"  {title:<45} {('n/a' if v is None else f'{v:.4g}'):>10}   [{k}]")
     lines.append(f"  {'(timeout / out of bounds / blow-up rate)':<45} "
                  f"{m['timeout_rate']:.3g} / {m['out_of_bounds_rate']:.3g} / {m['blowup_rate']:.3g}")
+    lines.append(f"  {'(stuck at the end / of which timeouts)':<45} {m['stuck_rate']:.3g} / {m['timeout_stuck_rate']:.3g}")
     return "\n".join(lines)
 
 
@@ -462,6 +464,11 @@ def main(argv=None) -> int:
     p.add_argument("--trajectories", type=int, default=KEEP_TRAJECTORIES,
                    help="episodes whose world and trajectory go to the .npz (default %(default)s)")
     p.add_argument("--json", metavar="OUT", help="write metrics + records here (and OUT's .npz sidecar)")
+    p.add_argument("--stuck-window", type=int, default=STUCK_WINDOW,
+                   help="steps without progress that make an episode stuck (default %(default)s)")
+    p.add_argument("--stuck-progress", type=float, default=STUCK_PROGRESS,
+                   help="metres toward the goal that count as progress (default %(default)s)")
+    p.add_argument("--stop-stuck", action="store_true", help="end a stuck episode there, as a failure")
     args = p.parse_args(argv)
     try:
         policy_name = args.policy or ("greedy" if args.checkpoint else None)
@@ -482,7 +489,8 @@ def main(argv=None) -> int:
         enable_compilation_cache()
         env = make_eval_env(args.scenario, policy, args.protocol, overrides)
         result = evaluate(args.scenario, policy, args.episodes, args.seed, args.protocol, overrides,
-                          keep=args.trajectories, env=env, verbose=True)
+                          keep=args.trajectories, env=env, verbose=True, stuck_window=args.stuck_window,
+                          stuck_progress=args.stuck_progress, stop_stuck=args.stop_stuck)
     except EvalError as e:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2

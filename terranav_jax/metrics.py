@@ -76,7 +76,12 @@ METRIC_KEYS = {
     "single_step_reward": "Single Step Reward",
     "avg_episode_reward": "Average Episode Reward",
 }
-EXTRA_KEYS = ("episodes", "timeout_rate", "out_of_bounds_rate", "blowup_rate", "avg_episode_length_steps")
+EXTRA_KEYS = ("episodes", "timeout_rate", "out_of_bounds_rate", "blowup_rate", "avg_episode_length_steps",
+              "stuck_rate", "timeout_stuck_rate")
+
+# The stuck rule of terranav_jax.rollout: no STUCK_PROGRESS metres toward the goal in STUCK_WINDOW steps
+STUCK_WINDOW = 50
+STUCK_PROGRESS = 0.5
 
 SPAN = (0, 600)  # Table VI: "Training Progress Statistics for Episodes 0 to 600"
 WINDOW = 20
@@ -97,7 +102,7 @@ def as_columns(records: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> dict
             raise KeyError(f"episode records need a {k!r} field (have: {sorted(cols)})")
     n = len(cols["episode_return"])
     out = {}
-    for k in OUTCOMES:
+    for k in OUTCOMES + ("stuck",):
         v = cols.get(k, np.zeros(n, bool))
         out[k] = np.asarray(v).astype(bool).reshape(-1)
     for k in ("episode_return", "episode_length", "travelled"):
@@ -132,6 +137,9 @@ def episode_metrics(records, control_dt: float = 0.1) -> dict[str, Any]:
     out["out_of_bounds_rate"] = float(c["out_of_bounds"].mean())
     out["blowup_rate"] = float(c["blowup"].mean())
     out["avg_episode_length_steps"] = float(c["episode_length"].mean())
+    # stuck (terranav_jax.rollout): no progress toward the goal over the last window when it ended
+    out["stuck_rate"] = float(c["stuck"].mean())
+    out["timeout_stuck_rate"] = float((c["stuck"] & c["timeout"]).mean())
     return out
 
 

@@ -1,7 +1,8 @@
 """Evaluation episodes as a queue: a fixed number of env slots runs a list of episode keys.
 
     fn = make_rollout(env, q_fn, capacity=100, slots=32, keep=4, max_steps=400)
-    records, qpos, worlds, loop_steps = fn(params, keys, lanes, n, scenario_params, policy_key)
+    records, qpos, worlds, loop_steps = fn(params, keys, lanes, n, scenario_params, policy_key,
+                                           stop_stuck=False)
 
 Episode i starts from `env.reset(keys[i], scenario_params with lane = lanes[i])` (lane -1: the
 scenario draws it) and runs greedy steps (argmax of `q_fn(params, obs, key, actions)`) with
@@ -16,8 +17,16 @@ vmapped batch steps on its own), so it is the same whichever slot runs it, whate
 `n` is traced (at most `capacity`, the length of `keys`), so every evaluation of one env and
 network (screens of 20 episodes, validations and tests of 100) shares ONE compiled program.
 
+Stuck (our addition, issue 21): an episode is *stuck* at a step when its distance to the goal
+has not fallen by `stuck_progress` metres (default 0.5) within the last `stuck_window` steps
+(default 50, 5 s at 1 m/s: a vehicle driving the goal's way gains 5 m in that time). The
+reference is the distance when the last such gain happened (the start distance at first). The
+record `stuck` says whether the episode was stuck when it ended, so a timeout says whether the
+vehicle was stuck or only slow. With `stop_stuck` (traced: the same program either way) a stuck
+episode ends there, as a failure with none of the env's outcome flags.
+
 Records (per episode, arrays of `capacity`; entries >= n are zero): the outcome flags
-(`OUTCOMES`), episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
+(`OUTCOMES`), stuck, episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
 start_distance and final_distance (m to the goal), the per-term reward sums r_<term>_sum
 (`REWARD_TERMS`), and finished. `qpos` (keep, max_steps + 1, nq): the trajectories of
 episodes 0 .. keep-1, the final pose repeated after the episode's end; `worlds`: those
@@ -32,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from terranav_jax.env.rewards import TERMS
+from terranav_jax.metrics import STUCK_PROGRESS, STUCK_WINDOW
 
 OUTCOMES = ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup", "strike")
 REWARD_TERMS = tuple(f"r_{t}" for t in TERMS)  # r_dis, r_target, r_obs, r_col, r_rp
@@ -43,9 +53,13 @@ def default_slots(capacity: int) -> int:
 
 
 def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, keep: int = 0,
-                 max_steps: int | None = None, resets_per_step: int | None = None):
+                 max_steps: int | None = None, resets_per_step: int | None = None,
+                 stuck_window: int = STUCK_WINDOW, stuck_progress: float = STUCK_PROGRESS):
     """The jitted queue rollout (module docstring). `max_steps` sizes the kept trajectories
     (default: the env scenario's); `resets_per_step` defaults to a quarter of the slots."""
+    if stuck_window < 1 or not stuck_progress > 0:
+        raise ValueError(f"stuck_window must be >= 1 and stuck_progress > 0, got {stuck_window}, {stuck_progress}")
+    W, P = int(stuck_window), float(stuck_progress)
     E = int(capacity)
     S = int(min(E, slots or default_slots(E)))
     K = int(min(keep, E))
@@ -55,13 +69,14 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
     def start(keys, lanes, sparams):
         return jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
 
-    def run(params, keys, lanes, n, sparams, pkey):
+    def run(params, keys, lanes, n, sparams, pkey, stop_stuck=False):
         n = jnp.minimum(jnp.asarray(n, jnp.int32), E)
+        stop_stuck = jnp.asarray(stop_stuck, bool)
         first = jnp.arange(S, dtype=jnp.int32)
         states = start(keys[:S], lanes[:S], sparams)
         ep = jnp.where(first < n, first, -1)  # the episode each slot runs (-1: none)
         zf, zb = jnp.zeros((E,), jnp.float32), jnp.zeros((E,), bool)
-        rec = {**{k: zb for k in OUTCOMES}, "episode_return": zf, "episode_length": zf, "travelled": zf,
+        rec = {**{k: zb for k in OUTCOMES}, "stuck": zb, "episode_return": zf, "episode_length": zf, "travelled": zf,
                "speed_sum": zf, "start_distance": zf, "final_distance": zf, "finished": zb,
                **{f"{t}_sum": zf for t in REWARD_TERMS}}
         slot_ep = jnp.where(ep >= 0, ep, E)
@@ -72,8 +87,10 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         kept = jnp.where((ep >= 0) & (ep < K), ep, K)
         traj = traj.at[kept, 0].set(states.data.qpos, mode="drop")
         worlds = jax.tree.map(lambda w, s: w.at[kept].set(s, mode="drop"), world_like, states.info["world"])
+        # stuck rule: the distance at the last gain of P metres, and the steps since
+        ref, since = states.metrics["distance_to_goal"], jnp.zeros((S,), jnp.int32)
         carry = dict(states=states, ep=ep, waiting=jnp.zeros((S,), bool), next_ep=jnp.minimum(n, S), rec=rec,
-                     acc=acc, traj=traj, worlds=worlds, done_count=jnp.zeros((), jnp.int32),
+                     ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=jnp.zeros((), jnp.int32),
                      t=jnp.zeros((), jnp.int32), key=pkey)
         # every episode ends within its max_steps; slots waiting for a reset slot add a few steps
         limit = (E // S + 2) * (T + 1) + E
@@ -88,13 +105,18 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             new = jax.vmap(env.transition)(states, action)
             m = new.metrics
             live = ep >= 0
-            ends = live & new.done
+            gained = m["distance_to_goal"] < c["ref"] - P
+            ref = jnp.where(gained, m["distance_to_goal"], c["ref"])
+            since = jnp.where(gained, 0, c["since"] + 1)
+            stuck = since >= W
+            ends = live & (new.done | (stop_stuck & stuck))
             acc = {"speed": c["acc"]["speed"] + m["speed"], **{t: c["acc"][t] + m[t] for t in REWARD_TERMS}}
             # the finished episodes' records
             at = jnp.where(ends, ep, E)
             r = dict(c["rec"])
             for k in OUTCOMES:
-                r[k] = r[k].at[at].set(m[k], mode="drop")
+                r[k] = r[k].at[at].set(m[k] & new.done, mode="drop")
+            r["stuck"] = r["stuck"].at[at].set(stuck, mode="drop")
             for k in ("episode_return", "episode_length", "travelled"):
                 r[k] = r[k].at[at].set(m[k], mode="drop")
             r["final_distance"] = r["final_distance"].at[at].set(m["distance_to_goal"], mode="drop")
@@ -113,7 +135,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             new_ep = c["next_ep"] + rank
 
             def start_episodes(args):
-                states, r, traj, worlds = args
+                states, r, traj, worlds, ref, since = args
                 idx = jnp.nonzero(take, size=R, fill_value=S)[0]
                 eps = jnp.where(idx < S, new_ep[jnp.minimum(idx, S - 1)], E)
                 safe = jnp.minimum(eps, E - 1)
@@ -124,15 +146,17 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
                 k_at = jnp.where(eps < K, eps, K)
                 traj = traj.at[k_at, 0].set(fresh.data.qpos, mode="drop")
                 worlds = jax.tree.map(lambda w, f: w.at[k_at].set(f, mode="drop"), worlds, fresh.info["world"])
-                return states, r, traj, worlds
+                ref = ref.at[idx].set(fresh.metrics["distance_to_goal"], mode="drop")
+                since = since.at[idx].set(0, mode="drop")
+                return states, r, traj, worlds, ref, since
 
-            states, r, traj, worlds = jax.lax.cond(n_take > 0, start_episodes, lambda a: a,
-                                                   (new, r, traj, c["worlds"]))
+            states, r, traj, worlds, ref, since = jax.lax.cond(n_take > 0, start_episodes, lambda a: a,
+                                                               (new, r, traj, c["worlds"], ref, since))
             acc = {k: jnp.where(take | ends, 0.0, v) for k, v in acc.items()}
             ep = jnp.where(take, new_ep, jnp.where(ends, -1, ep))
             left = free - n_take  # episodes not started yet
             return dict(states=states, ep=ep, waiting=need & ~take & (left > 0), next_ep=c["next_ep"] + n_take, rec=r,
-                        acc=acc, traj=traj, worlds=worlds, done_count=c["done_count"] + jnp.sum(ends, dtype=jnp.int32),
+                        ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=c["done_count"] + jnp.sum(ends, dtype=jnp.int32),
                         t=c["t"] + 1, key=key)
 
         out = jax.lax.while_loop(cond, body, carry)

@@ -23,7 +23,8 @@ from tiny import CHUNK, tiny_config, tiny_data
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
 from terranav_jax.train.config import ConfigError, build_config, validate
-from terranav_jax.train.run import StopFlag, TrainingDiverged, read_run_config, run_stage
+from terranav_jax.train.run import StopFlag, TrainingDiverged, run_stage
+from terranav_jax.train.rundir import read_run_config
 
 REPO = Path(__file__).resolve().parents[1]
 

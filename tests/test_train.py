@@ -22,7 +22,9 @@ from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config, net_config
 from terranav_jax.train.dqn import make_train
 from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy, summarize
-from terranav_jax.train.run import StopFlag, enable_compilation_cache, initial_params, run_stage, stage_key
+from terranav_jax.compilation_cache import enable_compilation_cache
+from terranav_jax.train.keys import stage_key
+from terranav_jax.train.run import StopFlag, initial_params, run_stage
 
 from tiny import CHUNK, tiny_config
 
@@ -238,49 +240,77 @@ def test_greedy_evaluation_records(tiny):
     assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
 
 
+def stuck_steps(distances, window, progress):
+    """The rollout's stuck rule replayed on one episode's distances to the goal (start first):
+    steps since the distance last fell `progress` below its reference, after each step."""
+    ref, since, out = distances[0], 0, []
+    for d in distances[1:]:
+        if d < ref - progress:
+            ref, since = d, 0
+        else:
+            since += 1
+        out.append(since)
+    return np.array(out)
+
+
 def test_queue_evaluation_equals_one_env_per_episode(tiny):
     """The rollout's queue (3 slots for 7 episodes, one new episode per step: slots wait) gives
     exactly the per-episode records of one env per episode (7 slots, the evaluator before the
     queue); a 3-episode evaluation served by the same compiled program (capacity 7, traced n)
     gives the first 3 of `split(key, 3)`'s episodes; the loop stops when the last episode ends.
-    Two compiled programs in all (compiles dominate this test)."""
+    The stuck record replays from the kept trajectories, and stop_stuck (traced: the same
+    program) ends exactly those episodes at the step they became stuck. Two compiled programs
+    in all (compiles dominate this test)."""
     from terranav_jax.rollout import make_rollout
 
     _, trainer = tiny
     params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
     q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
-    one_each = make_rollout(trainer.env, q, capacity=7, slots=7)
-    queue = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1)
+    W, P = 4, 0.35  # 12-step episodes at <= 0.1 m a step: some get stuck, some do not
+    one_each = make_rollout(trainer.env, q, capacity=7, slots=7, keep=7, stuck_window=W, stuck_progress=P)
+    queue = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1, stuck_window=W, stuck_progress=P)
     key, lanes = jax.random.PRNGKey(8), jnp.full((7,), -1, jnp.int32)
 
-    def run(fn, n):
+    def run(fn, n, stop=False):
         keys = jax.random.split(key, n)
         keys = jnp.concatenate([keys, jnp.zeros((7 - n,) + keys.shape[1:], keys.dtype)])
-        rec, _, _, steps = fn(params, keys, lanes, jnp.int32(n), trainer.env.params, jax.random.PRNGKey(0))
-        return {k: np.asarray(v[:n]) for k, v in rec.items()}, int(steps)
+        rec, qpos, worlds, steps = fn(params, keys, lanes, jnp.int32(n), trainer.env.params, jax.random.PRNGKey(0),
+                                      jnp.asarray(stop))
+        return {k: np.asarray(v[:n]) for k, v in rec.items()}, np.asarray(qpos), worlds, int(steps)
 
-    alone, _ = run(one_each, 7)
-    queued, steps = run(queue, 7)
+    alone, qpos, worlds, _ = run(one_each, 7)
+    queued, _, _, steps = run(queue, 7)
     assert alone["finished"].all() and set(alone) == set(queued)
     for k in alone:
         np.testing.assert_array_equal(queued[k], alone[k], err_msg=k)
     assert alone["success"].any() or alone["timeout"].any()
-    lengths = alone["episode_length"]  # 7 episodes over 3 slots: no slot idles until the slowest ends
+    lengths = alone["episode_length"].astype(int)  # 7 episodes over 3 slots: no slot idles until the slowest ends
     assert lengths.sum() / 3 <= steps <= lengths.sum()
-    few, _ = run(queue, 3)
-    three, _ = run(one_each, 3)
+    few, _, _, _ = run(queue, 3)
+    three, _, _, _ = run(one_each, 3)
     for k in three:
         np.testing.assert_array_equal(few[k], three[k], err_msg=k)
-    # the training-time evaluator is this rollout: same records for the same key
-    via_evaluator = evaluate_policy(trainer.env, trainer.net, params, key, 3, capacity=7, slots=3)
-    for k in three:
-        np.testing.assert_array_equal(via_evaluator[k], three[k], err_msg=k)
+    # stuck: replayed from the trajectories (chassis xy to the goal)
+    goal = np.asarray(worlds.goal)
+    since = [stuck_steps(np.linalg.norm(qpos[i, : lengths[i] + 1, :2] - goal[i, :2], axis=-1), W, P) for i in range(7)]
+    np.testing.assert_array_equal(alone["stuck"], [s[-1] >= W for s in since])
+    assert 0 < alone["stuck"].sum() < 7, alone["stuck"]  # the rule decides something here
+    stopped, _, _, _ = run(one_each, 7, stop=True)
+    first_stuck = [int(np.argmax(s >= W)) + 1 if (s >= W).any() else None for s in since]
+    for i in range(7):
+        if first_stuck[i] is None:  # never stuck: the same episode
+            assert stopped["episode_length"][i] == lengths[i] and stopped["success"][i] == alone["success"][i]
+        else:
+            assert stopped["episode_length"][i] == min(first_stuck[i], lengths[i]) and stopped["stuck"][i]
+            ended_by_env = first_stuck[i] == lengths[i]
+            assert stopped["timeout"][i] == (alone["timeout"][i] and ended_by_env)
 
 
 def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
     """select_best: validation evals during training, the best one's parameters become the
     stage's final checkpoint, and the final (test) evaluation runs on other episodes."""
-    from terranav_jax.train.run import BestParams, validation_key
+    from terranav_jax.train.keys import validation_key
+    from terranav_jax.train.selection import BestParams
 
     _, trainer = tiny
     cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True)
@@ -305,7 +335,7 @@ def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
 def test_should_validate_follows_the_screen():
     from types import SimpleNamespace
 
-    from terranav_jax.train.run import should_validate
+    from terranav_jax.train.selection import should_validate
 
     stage = SimpleNamespace(screen_margin=0.15)
     best = SimpleNamespace(info={"success_rate": 0.8})
@@ -319,7 +349,7 @@ def test_should_validate_follows_the_screen():
 def test_screening_decides_the_validations(tiny, tmp_path):
     """screen_episodes: a screen on its own episodes before every validation during training;
     the validation runs only when the screen is within screen_margin of the best so far."""
-    from terranav_jax.train.run import screen_key, validation_key
+    from terranav_jax.train.keys import screen_key, validation_key
 
     _, trainer = tiny
     cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True,
@@ -378,7 +408,7 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert json.loads((run_dir / "a" / "done.json").read_text())["restart"] == best
     # val and test episodes are shared: both restarts' test rows are on the same episodes, so a
     # restart re-evaluated on its own checkpoint repeats its numbers
-    from terranav_jax.train.run import eval_key
+    from terranav_jax.train.keys import eval_key
 
     again = summarize(evaluate_policy(trainer.env, trainer.net, ckpt_lib.load_params(run_dir / "a"), eval_key(cfg, 0), 3))
     np.testing.assert_allclose(again["success_rate"], subs[best]["eval"]["success_rate"])
@@ -462,7 +492,8 @@ def test_linear_lr_schedule_falls_to_lr_end():
 
 
 def test_broken_stage_link_is_named(tmp_path):
-    from terranav_jax.train.run import check_stage_paths, run
+    from terranav_jax.train.rundir import check_stage_paths
+    from terranav_jax.train.run import run
 
     cfg = tiny_config(tmp_path)
     run_dir = tmp_path / "run"

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 
 from terranav_jax.env.model import ModelSpec
 from terranav_jax.env.rewards import PRESETS as REWARD_PRESETS, RewardConfig

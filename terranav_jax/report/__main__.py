@@ -29,7 +29,7 @@ def main(argv=None) -> int:
     from terranav_jax.report.build import build_report
 
     if args.evaluate:
-        from terranav_jax.evaluate import enable_compilation_cache
+        from terranav_jax.compilation_cache import enable_compilation_cache
 
         enable_compilation_cache()
     baselines = tuple(b for b in args.baselines.split(",") if b and b != "none")

@@ -470,7 +470,7 @@ def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: b
         except Exception as e:  # noqa: BLE001 - a missing GL backend must not lose the report
             video_info, video_note = None, f"rendering failed: {type(e).__name__}: {e}"
 
-    lines = [f"# terranav_jax reproduction report",
+    lines = ["# terranav_jax reproduction report",
              "",
              f"Generated {_dt.datetime.now().isoformat(timespec='seconds')} by "
              f"`python -m terranav_jax.report {' '.join(inputs)}`.",

@@ -35,7 +35,7 @@ def main(argv=None) -> int:
             if args.config:
                 raise ConfigError("--resume continues a run with its saved config (plus key=value overrides, "
                                   "e.g. a larger iterations or a smaller lr); drop --config")
-            from terranav_jax.train.run import read_run_config
+            from terranav_jax.train.rundir import read_run_config
 
             cfg = read_run_config(args.resume, args.overrides)
         else:
@@ -49,7 +49,9 @@ def main(argv=None) -> int:
 
     from terranav_jax.train.checkpoint import CheckpointError
     from terranav_jax.train.files import RunFileError
-    from terranav_jax.train.run import TrainingDiverged, describe, enable_compilation_cache, run
+    from terranav_jax.compilation_cache import enable_compilation_cache
+    from terranav_jax.train.logs import describe
+    from terranav_jax.train.run import TrainingDiverged, run
 
     enable_compilation_cache()
     try:

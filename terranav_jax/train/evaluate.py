@@ -130,6 +130,9 @@ def summarize(records: dict[str, np.ndarray]) -> dict[str, Any]:
         out[f"{k}_rate"] = float(np.mean(records[k])) if n else 0.0
     for k in ("episode_return", "episode_length", "travelled", "speed_mean"):
         out[f"{k}_mean"] = float(np.mean(records[k])) if n else 0.0
+    stuck = records["stuck"].astype(bool)  # terranav_jax.rollout: no progress over its last window
+    out["stuck_rate"] = float(np.mean(stuck)) if n else 0.0
+    out["timeout_stuck_rate"] = float(np.mean(stuck & records["timeout"].astype(bool))) if n else 0.0
     succ = records["success"].astype(bool)
     out["travelled_success_mean"] = float(np.mean(records["travelled"][succ])) if succ.any() else float("nan")
     steps = np.maximum(records["episode_length"], 1)

@@ -59,24 +59,23 @@ def write_json(path, obj) -> None:
     write_text(path, strict_json(obj))
 
 
-def read_json(path) -> Any:
+def _read(path, parse, errors: tuple, what: str, describe) -> Any:
+    """parse(text of path), with a missing or unparsable file as one RunFileError naming it."""
     path = Path(path)
     try:
-        return json.loads(path.read_text())
+        return parse(path.read_text())
     except FileNotFoundError:
         raise RunFileError(f"{path}: not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise RunFileError(f"{path}: not valid JSON (truncated or edited?): {e}") from None
+    except errors + (UnicodeDecodeError,) as e:
+        raise RunFileError(f"{path}: not valid {what}: {describe(e)}") from None
+
+
+def read_json(path) -> Any:
+    return _read(path, json.loads, (json.JSONDecodeError,), "JSON (truncated or edited?)", str)
 
 
 def read_yaml(path) -> Any:
-    path = Path(path)
-    try:
-        return yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise RunFileError(f"{path}: not found") from None
-    except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise RunFileError(f"{path}: not valid YAML: {yaml_problem(e)}") from None
+    return _read(path, yaml.safe_load, (yaml.YAMLError,), "YAML", yaml_problem)
 
 
 def yaml_problem(e: Exception) -> str:

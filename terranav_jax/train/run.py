@@ -19,43 +19,27 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
 
 from __future__ import annotations
 
-import csv
-import dataclasses
-import datetime as _dt
-import math
-import os
 import shutil
 import signal
 import sys
 import time
-from collections import deque
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import yaml
 
 from terranav_jax.nets import init_params, load_modules, param_shapes
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
-from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint, to_dict
-from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS, Trainer, make_train, split_params
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint
+from terranav_jax.train.dqn import Trainer, make_train, split_params
 from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
-
-ITER_KEYS = ("loss", "q_mean", "epsilon", "reward_mean", "invalid_frac") + REWARD_TERM_KEYS
-
-
-def enable_compilation_cache(path: str | os.PathLike | None = None) -> None:
-    """JAX's persistent compilation cache in <repo>/.cache/jax (or $JAX_COMPILATION_CACHE_DIR)."""
-    from terranav_jax.train.config import REPO_ROOT
-
-    if path is None:
-        path = os.environ.get("JAX_COMPILATION_CACHE_DIR") or REPO_ROOT / ".cache" / "jax"
-    path = Path(path)
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key
+from terranav_jax.train.logs import StageLogger, describe
+from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir,
+                                       stage_directory, stage_record)
+from terranav_jax.train.selection import BestParams, should_validate
 
 
 # ---------------------------------------------------------------- Ctrl-C
@@ -87,231 +71,8 @@ class StopFlag:
         self._old = {}
 
 
-# ---------------------------------------------------------------- run directory
 class TrainingDiverged(RuntimeError):
     """The loss became NaN or inf: the run stops without saving the chunk that diverged."""
-
-
-def new_run_dir(cfg: RunConfig) -> Path:
-    out = Path(cfg.out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = out / f"{cfg.name}-{stamp}"
-    n = 1
-    while run_dir.exists():
-        n += 1
-        run_dir = out / f"{cfg.name}-{stamp}-{n}"
-    run_dir.mkdir(parents=True)
-    files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    link = out / f"{cfg.name}-latest"
-    try:
-        if link.is_symlink() or link.exists():
-            link.unlink()
-        link.symlink_to(run_dir.name)
-    except OSError:
-        pass
-    return run_dir
-
-
-def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
-    """A run's saved config.yaml, with `overrides` (key=value) applied and written back: a resumed
-    stage checks that its checkpoint's config allows the change (`check_resume_config`)."""
-    from terranav_jax.train.config import apply_overrides, build_config, validate
-
-    path = Path(run_dir) / "config.yaml"
-    if not path.exists():
-        raise ConfigError(f"--resume: {str(run_dir)!r} has no config.yaml (not a run directory)")
-    try:
-        data = files.read_yaml(path)
-    except files.RunFileError as e:
-        raise ConfigError(str(e)) from None
-    try:
-        cfg = build_config(apply_overrides(data, overrides or []))
-    except ConfigError as e:
-        raise ConfigError(f"{path}: {e}") from None
-    validate(cfg, check_sources=True)
-    if overrides:  # refuse what no checkpoint allows before anything is written or compiled
-        check_resume(Path(run_dir), cfg)
-        files.write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
-    return cfg
-
-
-def check_resume(run_dir: Path, cfg: RunConfig) -> None:
-    """`check_resume_config` for every unfinished stage (and restart) of a run that has a
-    checkpoint, against its newest one."""
-    for i, stage in enumerate(cfg.stages):
-        if (run_dir / stage.name / "done.json").exists():
-            continue
-        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.restarts)]
-        for d in dirs:
-            steps = ckpt_lib.complete_steps(d / "checkpoints")
-            if not steps or (d / "done.json").exists():
-                continue
-            try:
-                meta = ckpt_lib.read_meta(d, steps[-1])
-            except Exception:  # noqa: BLE001 - unreadable: the restore reports it and falls back
-                continue
-            check_resume_config(meta.get("stage_config"), stage_record(cfg, stage), f"stages[{i}]({stage.name})",
-                                steps[-1])
-
-
-# Keys a resumed stage may change against its checkpoint; every other key fixes the state's
-# shapes (num_envs, buffer_size, the network, the sensors) or what the saved steps meant.
-RESUME_MAY_CHANGE = ("iterations", "lr", "lr_end", "max_grad_norm", "eval_every", "eval_episodes", "screen_episodes",
-                     "screen_margin", "checkpoint_every", "success_bar", "select_best", "restarts")
-
-
-def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
-    """What a checkpoint remembers of its stage's config: every stage key and the network."""
-    import json
-
-    record = to_dict(dataclasses.replace(cfg, stages=(stage,)))["stages"][0]
-    record["net"] = dataclasses.asdict(net_config(cfg, stage))
-    return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
-
-
-def check_resume_config(saved: dict | None, current: dict, where: str, step: int) -> None:
-    """ConfigError naming the keys when a resumed stage's config differs from its checkpoint's
-    in anything but RESUME_MAY_CHANGE."""
-    if saved is None:  # a checkpoint from before configs were recorded: the restore checks shapes
-        return
-    changed = sorted(k for k in set(saved) | set(current)
-                     if k not in RESUME_MAY_CHANGE and saved.get(k) != current.get(k))
-    if changed:
-        shown = "; ".join(f"{k}: {saved.get(k)!r} in the checkpoint, {current.get(k)!r} now" for k in changed)
-        raise ConfigError(f"{where}: --resume: the checkpoint at iteration {step} was made with another config "
-                          f"({shown}). Only {', '.join(RESUME_MAY_CHANGE)} may change on resume; start a new run "
-                          f"for the rest")
-
-
-def source_dir(run_dir: Path, cfg: RunConfig, src: str) -> Path:
-    names = [s.name for s in cfg.stages]
-    return run_dir / src if src in names else Path(src)
-
-
-# ---------------------------------------------------------------- logs
-class CsvLog:
-    def __init__(self, path: Path, fields: list[str], keep_until: int | None):
-        self.path = path
-        self.fields = fields
-        if keep_until is not None and path.exists():
-            # resume: drop rows written after the checkpoint we continue from (and a last row a
-            # kill cut short), then rewrite the file atomically
-            import io
-
-            rows = []
-            with path.open(newline="") as f:
-                for r in csv.DictReader(f):
-                    try:
-                        if None not in r.values() and int(float(r["iteration"])) <= keep_until:
-                            rows.append(r)
-                    except (KeyError, TypeError, ValueError):
-                        continue
-            buf = io.StringIO()
-            w = csv.DictWriter(buf, fields, extrasaction="ignore")
-            w.writeheader()
-            w.writerows(rows)
-            files.write_text(path, buf.getvalue())
-        elif path.exists():
-            path.unlink()
-        new = not path.exists()
-        self.file = path.open("a", newline="")
-        self.writer = csv.DictWriter(self.file, fields, extrasaction="ignore")
-        if new:
-            self.writer.writeheader()
-
-    def write(self, rows):
-        try:
-            self.writer.writerows(rows)
-            self.file.flush()
-        except OSError as e:
-            raise files.RunFileError(f"{self.path}: cannot write ({e.strerror or e}); the checkpoints are intact: "
-                                     f"free the space and --resume") from None
-
-    def close(self):
-        self.file.close()
-
-
-def _fmt(v):
-    if isinstance(v, (bool, np.bool_)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return "" if math.isnan(v) else f"{float(v):.6g}"
-    return v
-
-
-class StageLogger:
-    def __init__(self, stage_dir: Path, stage: StageConfig, start_iteration: int | None, tensorboard: bool):
-        keep = start_iteration  # None: fresh stage, the logs start empty
-        self.stage = stage
-        self.episodes = CsvLog(stage_dir / "episodes.csv",
-                               ["iteration", "env_steps", "env", *EPISODE_KEYS], keep)
-        self.iterations = CsvLog(stage_dir / "iterations.csv",
-                                 ["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", *ITER_KEYS],
-                                 keep)
-        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "split", "success_rate", "collision_rate",
-                                                        "overturn_rate", "timeout_rate", "out_of_bounds_rate",
-                                                        "episode_return_mean", "episode_length_mean", "speed_mean_mean"],
-                            keep)
-        self.tb = None
-        if tensorboard:
-            from tensorboardX import SummaryWriter
-
-            self.tb = SummaryWriter(str(stage_dir / "tb"), purge_step=(keep + 1) if keep else None)
-        self.recent = deque(maxlen=100)  # training-episode successes for the progress bar
-        self.episodes_total = 0
-
-    def chunk(self, metrics: dict, first_iteration: int, grad_steps: int, wall_s: float):
-        """metrics: numpy arrays (chunk, ...) of one chunk; first_iteration: its first index (1-based)."""
-        n_envs = self.stage.num_envs
-        done = metrics["episode_done"]
-        ep_rows, it_rows = [], []
-        for t in range(done.shape[0]):
-            it = first_iteration + t
-            for e in np.nonzero(done[t])[0]:
-                row = {"iteration": it, "env_steps": it * n_envs, "env": int(e)}
-                row.update({k: _fmt(metrics[k][t, e]) for k in EPISODE_KEYS})
-                ep_rows.append(row)
-                self.recent.append(bool(metrics["success"][t, e]))
-                if self.tb is not None:
-                    self.tb.add_scalar("episode/return", float(metrics["episode_return"][t, e]), it)
-                    self.tb.add_scalar("episode/length", float(metrics["episode_length"][t, e]), it)
-                    self.tb.add_scalar("episode/success", float(metrics["success"][t, e]), it)
-            row = {"iteration": it, "env_steps": it * n_envs, "grad_steps": "", "episodes": int(done[t].sum()),
-                   "successes": int((done[t] & metrics["success"][t]).sum()), "wall_s": ""}
-            row.update({k: _fmt(metrics[k][t]) for k in ITER_KEYS})
-            it_rows.append(row)
-            if self.tb is not None:
-                for k in ("loss", "q_mean", "epsilon", "reward_mean"):
-                    v = float(metrics[k][t])
-                    if not math.isnan(v):
-                        self.tb.add_scalar(f"train/{k}", v, it)
-        it_rows[-1]["grad_steps"] = grad_steps
-        it_rows[-1]["wall_s"] = f"{wall_s:.1f}"
-        self.episodes_total += len(ep_rows)
-        self.episodes.write(ep_rows)
-        self.iterations.write(it_rows)
-        if self.tb is not None:
-            self.tb.flush()
-
-    def evaluation(self, iteration: int, summary: dict, split: str = "test"):
-        row = {"iteration": iteration, "env_steps": iteration * self.stage.num_envs, "split": split,
-               "success_rate": summary["success_rate"], **summary}
-        self.evals.write([{k: _fmt(v) for k, v in row.items()}])
-        if self.tb is not None:
-            for k in ("success_rate", "collision_rate", "overturn_rate", "episode_return_mean"):
-                self.tb.add_scalar(f"eval_{split}/{k}", summary[k], iteration)
-            self.tb.flush()
-
-    @property
-    def train_success(self) -> float:
-        return float(np.mean(self.recent)) if self.recent else float("nan")
-
-    def close(self):
-        for log in (self.episodes, self.iterations, self.evals):
-            log.close()
-        if self.tb is not None:
-            self.tb.close()
 
 
 # ---------------------------------------------------------------- one stage
@@ -331,31 +92,6 @@ def initial_params(run_dir: Path, cfg: RunConfig, stage: StageConfig, net_cfg, k
         except (KeyError, ValueError) as e:
             raise ConfigError(f"stages.{stage.name}.load.{module}: {e}") from None
     return jax.tree.map(jnp.asarray, params)
-
-
-def stage_key(cfg: RunConfig, index: int):
-    return jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
-
-
-def restart_key(cfg: RunConfig, index: int, restart: int):
-    """Training key of one of a stage's `restarts`: restart 0 is the stage's own key, so a
-    stage with restarts > 1 repeats its single run as restart 0."""
-    key = stage_key(cfg, index)
-    return key if restart == 0 else jax.random.fold_in(key, 30_000 + restart)
-
-
-def stage_directory(run_dir: Path, stage: StageConfig, restart: int | None = None) -> Path:
-    """<run>/<stage>, or <run>/<stage>/restart_<r> for one of its restarts."""
-    return run_dir / stage.name if restart is None else run_dir / stage.name / f"restart_{restart}"
-
-
-def check_stage_paths(run_dir: Path, cfg: RunConfig) -> None:
-    """A stage folder (or the run folder) that is a symlink to nothing cannot be written: say
-    so by name before anything compiles, instead of mkdir's FileExistsError."""
-    for path in [run_dir] + [run_dir / st.name for st in cfg.stages]:
-        if path.is_symlink() and not path.exists():
-            raise ConfigError(f"{path}: a symlink to {os.readlink(path)!r}, which does not exist; "
-                              f"remove the link or point it at the stage's folder")
 
 
 def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | None = None, resume: bool = True,
@@ -385,80 +121,6 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
         state = trainer.init_state(k_init, params)
         meta = {"iteration": 0, "wall_s": 0.0, "train_s": 0.0}
     return trainer, state, meta, ckpt
-
-
-def eval_key(cfg: RunConfig, index: int):
-    """The test episodes of a stage's final evaluation."""
-    return jax.random.fold_in(stage_key(cfg, index), 10_000)
-
-
-def validation_key(cfg: RunConfig, index: int):
-    """The validation episodes of the evaluations during training (other worlds than the test's)."""
-    return jax.random.fold_in(stage_key(cfg, index), 20_000)
-
-
-def screen_key(cfg: RunConfig, index: int):
-    """The screening episodes of `screen_episodes` (neither validation nor test worlds)."""
-    return jax.random.fold_in(stage_key(cfg, index), 40_000)
-
-
-def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict | None) -> bool:
-    """Whether a full validation runs after this screen (always without screening)."""
-    if screen is None or best is None or best.info is None:
-        return True
-    return screen["success_rate"] >= best.info["success_rate"] - stage.screen_margin - 1e-9
-
-
-class BestParams:
-    """select_best: the best validation parameters of a stage, kept atomically in <stage>/best/.
-
-    `best.json` ({iteration, success_rate, episode_return_mean}) is written after the orbax
-    save completes, so a half-written save is never taken for the best (resume reads both).
-    """
-
-    def __init__(self, stage_dir: Path):
-        self.dir = stage_dir / "best"
-        self.info_path = stage_dir / "best.json"
-        self.info = files.read_json(self.info_path) if self.info_path.exists() else None
-        old = self.dir.with_name("best.old")
-        if not self.dir.exists() and old.exists():  # interrupted between the two renames of `offer`
-            old.rename(self.dir)
-
-    @staticmethod
-    def score(summary: dict) -> tuple[float, float]:
-        return float(summary["success_rate"]), float(summary["episode_return_mean"])
-
-    def offer(self, iteration: int, summary: dict, params) -> bool:
-        """Keeps `params` when they beat the best so far; True when they did."""
-        if self.info is not None and self.score(summary) <= (self.info["success_rate"], self.info["episode_return_mean"]):
-            return False
-        import orbax.checkpoint as ocp
-
-        import shutil
-
-        tmp, old = self.dir.with_name("best.tmp"), self.dir.with_name("best.old")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        with ocp.StandardCheckpointer() as saver:
-            saver.save(tmp.resolve(), jax.device_get(params))
-        if self.dir.exists():  # keep the previous best until the new one is in place
-            if old.exists():
-                shutil.rmtree(old)
-            self.dir.rename(old)
-        tmp.rename(self.dir)
-        self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
-                     "episode_return_mean": float(summary["episode_return_mean"])}
-        files.write_json(self.info_path, self.info)
-        if old.exists():
-            shutil.rmtree(old)
-        return True
-
-    def restore(self, like):
-        import orbax.checkpoint as ocp
-
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
-        with ocp.StandardCheckpointer() as loader:
-            return loader.restore(self.dir.resolve(), abstract)
 
 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
@@ -611,23 +273,6 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     logger.close()
     ckpt.close()
     return result
-
-
-def describe(result: dict) -> str:
-    name = result["stage"]
-    if "restarts" in result:
-        name += f" (restart {result['restart']} of {len(result['restarts'])} kept; times are for all)"
-    elif result.get("restart") is not None:
-        name += f"/restart_{result['restart']}"
-    s = (f"{name}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps, "
-         f"{result['env_steps_per_s']:.0f} env-steps/s overall"
-         + (f", {result['steady_env_steps_per_s']:.0f} after the first chunk" if result.get('steady_env_steps_per_s') else ""))
-    if "eval" in result:
-        e = result["eval"]
-        s += (f"; greedy eval over {e['episodes']} episodes: success {e['success_rate']:.1%} "
-              f"(bar {result['success_bar']:.0%}), collision {e['collision_rate']:.1%}, "
-              f"overturn {e['overturn_rate']:.1%}, timeout {e['timeout_rate']:.1%}")
-    return s
 
 
 def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,

@@ -1,0 +1,132 @@
+"""The run folder: where a run and its stages live, and what a resumed run may change.
+
+  <out_dir>/<name>-<timestamp>/      one run (and a <name>-latest link to it)
+    config.yaml                      the resolved config (every stage fully written out)
+    summary.json                     per stage: wall time, env steps, env-steps/s, greedy eval
+    <stage>/                         one stage (train/run.py lists its files)
+    <stage>/restart_<r>/             restarts > 1: each restart's own files
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as _dt
+import os
+from pathlib import Path
+
+import yaml
+
+from terranav_jax.train import checkpoint as ckpt_lib
+from terranav_jax.train import files
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, to_dict
+
+
+def new_run_dir(cfg: RunConfig) -> Path:
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = out / f"{cfg.name}-{stamp}"
+    n = 1
+    while run_dir.exists():
+        n += 1
+        run_dir = out / f"{cfg.name}-{stamp}-{n}"
+    run_dir.mkdir(parents=True)
+    files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    link = out / f"{cfg.name}-latest"
+    try:
+        if link.is_symlink() or link.exists():
+            link.unlink()
+        link.symlink_to(run_dir.name)
+    except OSError:
+        pass
+    return run_dir
+
+
+def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
+    """A run's saved config.yaml, with `overrides` (key=value) applied and written back: a resumed
+    stage checks that its checkpoint's config allows the change (`check_resume_config`)."""
+    from terranav_jax.train.config import apply_overrides, build_config, validate
+
+    path = Path(run_dir) / "config.yaml"
+    if not path.exists():
+        raise ConfigError(f"--resume: {str(run_dir)!r} has no config.yaml (not a run directory)")
+    try:
+        data = files.read_yaml(path)
+    except files.RunFileError as e:
+        raise ConfigError(str(e)) from None
+    try:
+        cfg = build_config(apply_overrides(data, overrides or []))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    validate(cfg, check_sources=True)
+    if overrides:  # refuse what no checkpoint allows before anything is written or compiled
+        check_resume(Path(run_dir), cfg)
+        files.write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    return cfg
+
+
+def check_resume(run_dir: Path, cfg: RunConfig) -> None:
+    """`check_resume_config` for every unfinished stage (and restart) of a run that has a
+    checkpoint, against its newest one."""
+    for i, stage in enumerate(cfg.stages):
+        if (run_dir / stage.name / "done.json").exists():
+            continue
+        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.restarts)]
+        for d in dirs:
+            steps = ckpt_lib.complete_steps(d / "checkpoints")
+            if not steps or (d / "done.json").exists():
+                continue
+            try:
+                meta = ckpt_lib.read_meta(d, steps[-1])
+            except Exception:  # noqa: BLE001 - unreadable: the restore reports it and falls back
+                continue
+            check_resume_config(meta.get("stage_config"), stage_record(cfg, stage), f"stages[{i}]({stage.name})",
+                                steps[-1])
+
+
+# Keys a resumed stage may change against its checkpoint; every other key fixes the state's
+# shapes (num_envs, buffer_size, the network, the sensors) or what the saved steps meant.
+RESUME_MAY_CHANGE = ("iterations", "lr", "lr_end", "max_grad_norm", "eval_every", "eval_episodes", "screen_episodes",
+                     "screen_margin", "checkpoint_every", "success_bar", "select_best", "restarts")
+
+
+def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
+    """What a checkpoint remembers of its stage's config: every stage key and the network."""
+    import json
+
+    record = to_dict(dataclasses.replace(cfg, stages=(stage,)))["stages"][0]
+    record["net"] = dataclasses.asdict(net_config(cfg, stage))
+    return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
+
+
+def check_resume_config(saved: dict | None, current: dict, where: str, step: int) -> None:
+    """ConfigError naming the keys when a resumed stage's config differs from its checkpoint's
+    in anything but RESUME_MAY_CHANGE."""
+    if saved is None:  # a checkpoint from before configs were recorded: the restore checks shapes
+        return
+    changed = sorted(k for k in set(saved) | set(current)
+                     if k not in RESUME_MAY_CHANGE and saved.get(k) != current.get(k))
+    if changed:
+        shown = "; ".join(f"{k}: {saved.get(k)!r} in the checkpoint, {current.get(k)!r} now" for k in changed)
+        raise ConfigError(f"{where}: --resume: the checkpoint at iteration {step} was made with another config "
+                          f"({shown}). Only {', '.join(RESUME_MAY_CHANGE)} may change on resume; start a new run "
+                          f"for the rest")
+
+
+def source_dir(run_dir: Path, cfg: RunConfig, src: str) -> Path:
+    names = [s.name for s in cfg.stages]
+    return run_dir / src if src in names else Path(src)
+
+
+def stage_directory(run_dir: Path, stage: StageConfig, restart: int | None = None) -> Path:
+    """<run>/<stage>, or <run>/<stage>/restart_<r> for one of its restarts."""
+    return run_dir / stage.name if restart is None else run_dir / stage.name / f"restart_{restart}"
+
+
+def check_stage_paths(run_dir: Path, cfg: RunConfig) -> None:
+    """A stage folder (or the run folder) that is a symlink to nothing cannot be written: say
+    so by name before anything compiles, instead of mkdir's FileExistsError."""
+    for path in [run_dir] + [run_dir / st.name for st in cfg.stages]:
+        if path.is_symlink() and not path.exists():
+            raise ConfigError(f"{path}: a symlink to {os.readlink(path)!r}, which does not exist; "
+                              f"remove the link or point it at the stage's folder")

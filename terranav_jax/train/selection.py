@@ -1,0 +1,70 @@
+"""Model selection: screens before validations, the best validation parameters of a stage
+(select_best), and the choice among a stage's restarts."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from terranav_jax.train import files
+from terranav_jax.train.config import StageConfig
+
+
+def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict | None) -> bool:
+    """Whether a full validation runs after this screen (always without screening)."""
+    if screen is None or best is None or best.info is None:
+        return True
+    return screen["success_rate"] >= best.info["success_rate"] - stage.screen_margin - 1e-9
+
+
+class BestParams:
+    """select_best: the best validation parameters of a stage, kept atomically in <stage>/best/.
+
+    `best.json` ({iteration, success_rate, episode_return_mean}) is written after the orbax
+    save completes, so a half-written save is never taken for the best (resume reads both).
+    """
+
+    def __init__(self, stage_dir: Path):
+        self.dir = stage_dir / "best"
+        self.info_path = stage_dir / "best.json"
+        self.info = files.read_json(self.info_path) if self.info_path.exists() else None
+        old = self.dir.with_name("best.old")
+        if not self.dir.exists() and old.exists():  # interrupted between the two renames of `offer`
+            old.rename(self.dir)
+
+    @staticmethod
+    def score(summary: dict) -> tuple[float, float]:
+        return float(summary["success_rate"]), float(summary["episode_return_mean"])
+
+    def offer(self, iteration: int, summary: dict, params) -> bool:
+        """Keeps `params` when they beat the best so far; True when they did."""
+        if self.info is not None and self.score(summary) <= (self.info["success_rate"], self.info["episode_return_mean"]):
+            return False
+        import orbax.checkpoint as ocp
+
+        tmp, old = self.dir.with_name("best.tmp"), self.dir.with_name("best.old")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        with ocp.StandardCheckpointer() as saver:
+            saver.save(tmp.resolve(), jax.device_get(params))
+        if self.dir.exists():  # keep the previous best until the new one is in place
+            if old.exists():
+                shutil.rmtree(old)
+            self.dir.rename(old)
+        tmp.rename(self.dir)
+        self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
+                     "episode_return_mean": float(summary["episode_return_mean"])}
+        files.write_json(self.info_path, self.info)
+        if old.exists():
+            shutil.rmtree(old)
+        return True
+
+    def restore(self, like):
+        import orbax.checkpoint as ocp
+
+        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
+        with ocp.StandardCheckpointer() as loader:
+            return loader.restore(self.dir.resolve(), abstract)
