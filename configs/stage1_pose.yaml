@@ -11,11 +11,11 @@ stages:
     modalities: [pose]
     reward: R1
     r_goal: 500
-    num_envs: 32
-    iterations: 1500            # x 32 envs = 48k env steps
-    chunk_iterations: 250
+    num_envs: 256
+    iterations: 400             # x 256 envs = 102k env steps
+    chunk_iterations: 50
     batch_size: 1024            # Table III: 1024 with the pose modality
-    updates_per_iteration: 1    # replay ratio 1024 / 32 = 32 samples per env step
+    updates_per_iteration: 4    # replay ratio 4 x 1024 / 256 = 16 samples per env step
     target_period: 50           # hard target copy every 50 gradient steps
     reward_scale: 0.1           # learner sees rewards / 10 (Q ~ a few units; logs are raw)
     learning_starts: 5000

@@ -29,7 +29,7 @@ stages:
     r_overturn: -100
     huber_delta: 10.0           # see configs/curriculum.yaml
     reward_scale: 0.1
-    buffer_size: 50000          # ~5.4 kB per transition: 0.27 GB
+    buffer_size: 100000         # frozen encoders: the replay keeps their features (~0.7 kB per transition)
     eval_episodes: 100
     checkpoint_every: 500
     eval_every: 500             # validation evaluations; select_best keeps the best

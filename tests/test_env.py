@@ -95,11 +95,11 @@ def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env, wheel_contact):
     env = rugged_env
     if wheel_contact != env.config.wheel_contact:
         env = make_env("rugged_obstacle", config=dataclasses.replace(env.config, wheel_contact=wheel_contact))
-    step = jax.jit(env.transition)
+    step, reset = jax.jit(env.transition), jax.jit(env.reset)
     cmd = np.array([0.8, 0.2], np.float32)
     gaps, moved = [], []
     for seed in range(3, 11):
-        state = env.reset(jax.random.PRNGKey(seed))
+        state = reset(jax.random.PRNGKey(seed))
         m, d = env.to_mujoco(state)
         assert np.allclose(d.qpos, np.asarray(state.data.qpos), atol=1e-6)
         start = d.qpos[:2].copy()
