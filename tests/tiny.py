@@ -19,6 +19,9 @@ TINY = {
         "scenario_overrides": {"max_steps": 12},  # short episodes: resets and episode logs happen
         "modalities": ["pose"],
         "reward": "R1",
+        # the one-contact-per-wheel collider compiles faster than MJX's own (4 contacts a wheel);
+        # these tests are about the learner, and the suite was at 756 s with it against 888 s
+        "wheel_contact": "closest",
         "num_envs": 4,
         "resets_per_step": 1,  # so that some envs wait for a reset slot (valid = False rows)
         "chunk_iterations": CHUNK,
