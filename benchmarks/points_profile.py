@@ -25,7 +25,9 @@ import numpy as np  # noqa: E402
 from benchmarks.sensors_bench import KINDS, _cache, compare  # noqa: E402
 from terranav_jax.env.sensors import PointConfig, local_points  # noqa: E402
 from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
+from terranav_jax.env.sensors import outliers as SOR  # noqa: E402
 from terranav_jax.env.sensors import points as PT  # noqa: E402
+from terranav_jax.env.sensors import sampling as SMP  # noqa: E402
 from terranav_jax.env.sensors.points import _stage_select, _stage_sor  # noqa: E402
 from terranav_jax.env.sensors.synthetic import random_world  # noqa: E402
 
@@ -48,12 +50,12 @@ def main(argv=None):
     r2 = compare({"select n_points": select}, (P, keep, spacing), args.reps)
 
     def fps_stage(P, keep):
-        idx, n_valid = PT.farthest_point_sampling(P, keep, cfg.n_points)
+        idx, n_valid = SMP.farthest_point_sampling(P, keep, cfg.n_points)
         return P[idx], n_valid
 
     def brute_sor(hf, obs, pos, R, key):
         P, ok = PT.map_points(cfg, hf, obs, pos, R, key)
-        return PT.sor_mask(cfg, P, ok)
+        return SOR.sor_mask(cfg, P, ok)
 
     r3 = compare({"reference: FPS over the survivors": jax.vmap(staged_vmap([(fps_stage, cfg.select_chunk)]))},
                  (P, keep), args.reps)

@@ -223,7 +223,7 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
     labels the row."""
     import chex
 
-    from terranav_jax.train.config import net_config
+    from terranav_jax.train.resolve import net_config
     from terranav_jax.train.dqn import make_train
 
     if config is not None:

@@ -20,13 +20,25 @@ jax.config.update("jax_compilation_cache_dir", str(CACHE))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+# The suite runs on 2 pytest-xdist workers, one test file each at a time (pyproject.toml: a
+# compile uses one core, so two at once halve the wall time). The files that take longest
+# (their compiles) go first, so that no worker starts a long file near the end.
+LONGEST_FIRST = ("test_train.py", "test_sensors.py", "test_faults.py", "test_env.py", "test_benchmark.py",
+                 "test_sharding.py", "test_nets.py", "test_evaluate.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within a file kept
+
+
 @pytest.fixture(scope="session")
 def tiny_trainer(tmp_path_factory):
     """(RunConfig, Trainer) of tests/tiny.py: one compiled training chunk for the whole session."""
     from tiny import tiny_config
 
-    from terranav_jax.train.config import net_config
     from terranav_jax.train.dqn import make_train
+    from terranav_jax.train.resolve import net_config
 
     cfg = tiny_config(tmp_path_factory.mktemp("tiny_runs"))
     stage = cfg.stages[0]

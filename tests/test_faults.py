@@ -22,7 +22,8 @@ from tiny import CHUNK, tiny_config, tiny_data
 
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
-from terranav_jax.train.config import ConfigError, build_config, validate
+from terranav_jax.train.config import ConfigError, build_config
+from terranav_jax.train.validate import validate
 from terranav_jax.train.run import StopFlag, TrainingDiverged, run_stage
 from terranav_jax.train.rundir import read_run_config
 

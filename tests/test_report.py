@@ -168,7 +168,7 @@ def _fake_run(root, name, stages, checkpoint=True):
 def test_baseline_runs_fill_their_rows(tmp_path):
     """The configs/baselines/ runs (found by run name) win Tables VI and VII over other runs of the
     same network; the curriculum fills what no baseline run covers; Table IV finds nonseparated."""
-    from terranav_jax.report.build import _vii_rank, find_non_separated, section_v, table_vi_stages, table_vii_stages
+    from terranav_jax.report.sections import _vii_rank, find_non_separated, section_v, table_vi_stages, table_vii_stages
     from terranav_jax.report.runs import Evaluation, collect
 
     img = dict(modalities=["pose", "image"], freeze=["pose"], load={"pose": "x"})

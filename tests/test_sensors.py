@@ -35,7 +35,9 @@ from terranav_jax.env.sensors import (
     z_depth,
 )
 from terranav_jax.env.sensors import oracle
+from terranav_jax.env.sensors import outliers as SOR
 from terranav_jax.env.sensors import points as PT
+from terranav_jax.env.sensors import sampling as SMP
 from terranav_jax.env.sensors.shading import SKY
 from terranav_jax.env.sensors.synthetic import RIDE_HEIGHT, euler_to_xmat
 from terranav_jax.env.sensors.synthetic import random_world as _random_world
@@ -51,7 +53,7 @@ rgb_j = _static0(render_rgb)
 points_j = _static0(local_points)
 sense_j = _static0(sense)
 map_points_j = _static0(PT.map_points)
-sor_j = _static0(PT.sor_mask)
+sor_j = _static0(SOR.sor_mask)
 world_j = jax.jit(_random_world, static_argnames="max_tilt_deg")
 
 
@@ -306,7 +308,7 @@ def test_points_on_surface_and_in_box(box_forward, frame):
 def test_fps_distinct_and_covering():
     P = jax.random.uniform(jax.random.PRNGKey(0), (1500, 3), minval=-1.0, maxval=1.0) * jnp.array([2.5, 2.5, 0.5])
     valid = jnp.ones(1500, bool).at[::7].set(False)
-    idx, n = jax.jit(PT.farthest_point_sampling, static_argnums=2)(P, valid, 64)
+    idx, n = jax.jit(SMP.farthest_point_sampling, static_argnums=2)(P, valid, 64)
     idx = np.asarray(idx)
     assert int(n) == 64 and len(set(idx.tolist())) == 64 and np.all(np.asarray(valid)[idx])
     Pn, S = np.asarray(P)[np.asarray(valid)], np.asarray(P)[idx]
@@ -317,7 +319,7 @@ def test_fps_distinct_and_covering():
         for sy in (-1, 1):
             assert np.any((np.sign(S[:, 0]) == sx) & (np.sign(S[:, 1]) == sy))
     # fewer valid points than requested: all of them, then a masked tail
-    idx2, n2 = PT.farthest_point_sampling(P, jnp.arange(1500) < 10, 64)
+    idx2, n2 = SMP.farthest_point_sampling(P, jnp.arange(1500) < 10, 64)
     assert int(n2) == 10 and set(np.asarray(idx2)[:10].tolist()) == set(range(10))
 
 
@@ -329,12 +331,12 @@ def test_selection_gives_the_fps_encoder_output_when_few_survive():
     cfg = PointConfig(n_points=512)  # more than the C = 303 candidates: every world
     net = PointNetEncoder((16, 32, 64), (32, 16), (16, 32, 64))
     stage = jax.jit(lambda *a: PT._stage_sor(cfg, *a))
-    fps = jax.jit(PT.farthest_point_sampling, static_argnums=2)
+    fps = jax.jit(SMP.farthest_point_sampling, static_argnums=2)
     params = None
     for seed in range(4):
         hf, obs, pos, R = random_world(jax.random.PRNGKey(seed))
         P, keep, scale = stage(hf, obs, pos, R, jax.random.PRNGKey(seed + 9))
-        idx, n = PT.select_points(P, keep, scale, cfg.n_points)
+        idx, n = SMP.select_points(P, keep, scale, cfg.n_points)
         f_idx, f_n = fps(P, keep, cfg.n_points)
         assert int(n) == int(f_n) == int(keep.sum())
         assert set(np.asarray(idx).tolist()) == set(np.asarray(f_idx).tolist())
@@ -352,7 +354,7 @@ def test_selection_when_more_survive_thins_coarse_to_fine():
     scale; every survivor lies within 2.5x FPS's covering radius of a kept point (measured on
     12 random worlds: 0.19 m against FPS's 0.11 m for the paper preset, 0.60 against 0.48 m for
     64 of ~226 points), and solids keep about FPS's share of the points."""
-    fps = jax.jit(PT.farthest_point_sampling, static_argnums=2)
+    fps = jax.jit(SMP.farthest_point_sampling, static_argnums=2)
     for cfg in (PointConfig.paper(), PointConfig(n_points=64)):
         stage = jax.jit(lambda *a, cfg=cfg: PT._stage_sor(cfg, *a))
         n_lat = cfg.grid**2
@@ -360,7 +362,7 @@ def test_selection_when_more_survive_thins_coarse_to_fine():
             hf, obs, pos, R = random_world(jax.random.PRNGKey(seed))
             P, keep, scale = stage(hf, obs, pos, R, jax.random.PRNGKey(seed + 7))
             assert int(keep.sum()) > cfg.n_points
-            idx, n = PT.select_points(P, keep, scale, cfg.n_points)
+            idx, n = SMP.select_points(P, keep, scale, cfg.n_points)
             idx, P, keep, scale = np.asarray(idx), np.asarray(P), np.asarray(keep), np.asarray(scale)
             assert int(n) == cfg.n_points and len(set(idx.tolist())) == cfg.n_points and keep[idx].all()
             dropped = np.setdiff1d(np.nonzero(keep)[0], idx)
@@ -404,7 +406,7 @@ def test_structured_sor_equals_brute_force_on_random_worlds():
     random worlds per preset (obstacles placed ahead, some touching), at most 1 point differs
     in all (measured over 40 worlds: 0-2 of ~46 000 valid points)."""
     for cfg in (PointConfig.paper(), PointConfig(n_outliers=16)):
-        lat = jax.jit(lambda P, ok, R, cfg=cfg: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+        lat = jax.jit(lambda P, ok, R, cfg=cfg: SOR.sor_mask_lattice(cfg, P, ok, *SOR.lattice_coords(cfg, P, R)))
         maps = jax.jit(lambda *a, cfg=cfg: PT.map_points(cfg, *a))
         differ = 0
         for seed in range(8):
@@ -436,15 +438,15 @@ def test_sor_removes_injected_outliers():
     far = [j for j in range(len(Pc) - 16, len(Pc)) if ok[j] and np.sqrt(((legit - Pc[j]) ** 2).sum(-1)).min() > 0.6]
     assert len(far) >= 3 and not keep[far].any()
     # the lattice neighbour search of the pipeline gives the brute-force verdict
-    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+    lat = jax.jit(lambda P, ok, R: SOR.sor_mask_lattice(cfg, P, ok, *SOR.lattice_coords(cfg, P, R)))
     Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
     assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
     # ... also with the box moved ahead (box_forward): its lattice cells move with it
     cfg = PointConfig(n_outliers=16, box_forward=1.5)
-    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))
+    lat = jax.jit(lambda P, ok, R: SOR.sor_mask_lattice(cfg, P, ok, *SOR.lattice_coords(cfg, P, R)))
     Pc, ok = map_points_j(cfg, hf, obs, pos, R, jax.random.PRNGKey(2))
     assert np.all(np.abs(np.asarray(Pc)[np.asarray(ok)] - [1.5, 0, 0]) <= np.array(cfg.box) + 1e-5)
-    i, j = (np.asarray(a)[: cfg.grid**2] for a in PT.lattice_coords(cfg, Pc, R))
+    i, j = (np.asarray(a)[: cfg.grid**2] for a in SOR.lattice_coords(cfg, Pc, R))
     assert np.mean((i == np.tile(np.arange(cfg.grid), cfg.grid)) & (j == np.repeat(np.arange(cfg.grid), cfg.grid))) > 0.9
     assert np.sum(np.asarray(lat(Pc, ok, R)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
     # ... and in the gravity-aligned heading frame (frame="heading": the lattice is built in it)
@@ -452,9 +454,9 @@ def test_sor_removes_injected_outliers():
     H = PT.heading_matrix(R)
     np.testing.assert_allclose(np.asarray(H)[2], [0, 0, 1])
     np.testing.assert_allclose(np.linalg.det(np.asarray(H)), 1.0, rtol=1e-5)
-    lat = jax.jit(lambda P, ok, R: PT.sor_mask_lattice(cfg, P, ok, *PT.lattice_coords(cfg, P, R)))  # this cfg
+    lat = jax.jit(lambda P, ok, R: SOR.sor_mask_lattice(cfg, P, ok, *SOR.lattice_coords(cfg, P, R)))  # this cfg
     Pc, ok = map_points_j(cfg, hf, obs, pos, H, jax.random.PRNGKey(2))
-    i, j = (np.asarray(a)[: cfg.grid**2] for a in PT.lattice_coords(cfg, Pc, H))
+    i, j = (np.asarray(a)[: cfg.grid**2] for a in SOR.lattice_coords(cfg, Pc, H))
     assert np.mean((i == np.tile(np.arange(cfg.grid), cfg.grid)) & (j == np.repeat(np.arange(cfg.grid), cfg.grid))) > 0.9
     assert np.sum(np.asarray(lat(Pc, ok, H)) != np.asarray(sor_j(cfg, Pc, ok))) <= 1
     with pytest.raises(ValueError, match="box_forward"):

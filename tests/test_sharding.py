@@ -39,7 +39,9 @@ SCRIPT = textwrap.dedent(
 
     from terranav_jax.train import checkpoint as ckpt_lib
     from terranav_jax.train import sharding
-    from terranav_jax.train.config import build_config, net_config, validate
+    from terranav_jax.train.config import build_config
+    from terranav_jax.train.resolve import net_config
+    from terranav_jax.train.validate import validate
     from terranav_jax.train.dqn import make_train
 
     cfg = build_config(json.loads(config_json))

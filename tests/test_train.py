@@ -19,7 +19,8 @@ import optax
 import pytest
 
 from terranav_jax.train import checkpoint as ckpt_lib
-from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config, net_config
+from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config
+from terranav_jax.train.resolve import net_config
 from terranav_jax.train.dqn import make_train
 from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy, summarize
 from terranav_jax.compilation_cache import enable_compilation_cache

@@ -46,7 +46,8 @@ def tiny_data(out_dir, **stage_changes) -> dict:
 
 
 def tiny_config(out_dir, **stage_changes):
-    from terranav_jax.train.config import build_config, validate
+    from terranav_jax.train.config import build_config
+    from terranav_jax.train.validate import validate
 
     cfg = build_config(tiny_data(out_dir, **stage_changes))
     validate(cfg)

@@ -7,7 +7,7 @@ evaluation JSON from ``python -m terranav_jax.evaluate --json`` (with its ``.npz
 folder of such JSONs. LABEL pins a run to a table row: ``separated`` / ``non_separated``
 (Table IV) or a network variant (``vgg16``, ``resnet18``, ``resnet50``, ``difenet_no_lstm``,
 ``pose_image``, ``pose_point``, ``pose_image_point``, ``laser_only``, ``rgb_only``); without
-labels, rows are matched from each run's config (see `build.py`): the runs of
+labels, rows are matched from each run's config (see `sections.py`): the runs of
 ``configs/baselines/*.yaml`` (run names ``baseline_<name>``, trained by
 ``scripts/train_baselines.sh``) fill Table VI (flat_obstacle encoders) and Table VII (networks
 trained on rugged_obstacle) ahead of other runs of the same network, the run named

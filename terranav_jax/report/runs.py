@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from terranav_jax.evaluate import variant_of  # noqa: F401  (re-exported: the report's name for it)
+from terranav_jax.policies import variant_of  # noqa: F401  (re-exported: the report's name for it)
 
 
 @dataclasses.dataclass

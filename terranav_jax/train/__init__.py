@@ -7,8 +7,9 @@ host loop (stages, logs, checkpoints); `evaluate_policy` (evaluate.py) is the gr
 evaluation the `evaluate` CLI reuses.
 """
 
-from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, load_config, net_config
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, load_config
 from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
+from terranav_jax.train.resolve import net_config
 
 __all__ = ["ConfigError", "RunConfig", "StageConfig", "load_config", "net_config", "evaluate_policy",
            "evaluator", "summarize", "make_train", "Trainer", "TrainState"]

@@ -186,3 +186,8 @@ def load_params(stage_dir, step: int | None = None) -> dict:
                 errors.append(f"step {s}: {_first_line(e)}")
                 _warn(f"{directory}/{s} is unreadable ({_first_line(e)}); trying an earlier step")
     raise CheckpointError(f"{directory}: no readable checkpoint ({'; '.join(errors)})")
+
+
+def stage_dir_has_checkpoint(path: Path) -> bool:
+    """Whether a stage folder holds at least one complete checkpoint (checkpoint.complete_steps)."""
+    return bool(complete_steps(Path(path) / "checkpoints"))

@@ -91,7 +91,7 @@ def split_params(params: dict, frozen: tuple[str, ...]) -> tuple[dict, dict]:
 def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict, dict]:
     """(one row's arrays as ShapeDtypeStruct-like numpy zeros, storage dtypes) of the replay:
     per module, its features when frozen (float32), else its raw newest frame (pose float32,
-    the others in `buffer_dtype`). config.validate sizes the buffer with it."""
+    the others in `buffer_dtype`). validate.validate sizes the buffer with it."""
     import numpy as np
 
     raw = {"pose": (net_cfg.pose_dim,), "image": tuple(net_cfg.image_size), "point": (net_cfg.num_points, 3),
@@ -123,12 +123,12 @@ def learning_rate(stage: StageConfig, start_rows: int = 0):
 
 def stage_env_config(stage: StageConfig) -> EnvConfig:
     """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
-    (sized by the stage's resolved `sensors`, i.e. for its network; see config.resolve_sensors)."""
+    (sized by the stage's resolved `sensors`, i.e. for its network; see resolve.resolve_sensors)."""
     reward = RewardConfig(terms=REWARD_PRESETS[stage.reward], r_goal=stage.r_goal, r_overturn=stage.r_overturn)
     sensed = tuple(m for m in stage.modalities if m != "pose")
     sensors = None
     if sensed:
-        from terranav_jax.train.config import sensor_config
+        from terranav_jax.train.resolve import sensor_config
 
         sensors = sensor_config(sensed, stage.sensors)
     return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.wheel_contact)

@@ -32,7 +32,9 @@ import numpy as np
 from terranav_jax.nets import init_params, load_modules, param_shapes
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
-from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, stage_dir_has_checkpoint
+from terranav_jax.train.checkpoint import stage_dir_has_checkpoint
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig
+from terranav_jax.train.resolve import net_config
 from terranav_jax.train.dqn import Trainer, make_train, split_params
 from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
 from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key

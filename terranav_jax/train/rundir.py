@@ -18,7 +18,8 @@ import yaml
 
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
-from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, net_config, to_dict
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, to_dict
+from terranav_jax.train.resolve import net_config
 
 
 def new_run_dir(cfg: RunConfig) -> Path:
@@ -45,7 +46,8 @@ def new_run_dir(cfg: RunConfig) -> Path:
 def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
     """A run's saved config.yaml, with `overrides` (key=value) applied and written back: a resumed
     stage checks that its checkpoint's config allows the change (`check_resume_config`)."""
-    from terranav_jax.train.config import apply_overrides, build_config, validate
+    from terranav_jax.train.config import apply_overrides, build_config
+    from terranav_jax.train.validate import validate
 
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
