@@ -13,22 +13,25 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=12, help="training iterations (a multiple of 6)")
     args = ap.parse_args()
     import jax
     import numpy as np
-    from tiny import tiny_config
 
+    import terranav_jax
     from terranav_jax.compilation_cache import enable_compilation_cache
     from terranav_jax.train import checkpoint as ckpt_lib
     from terranav_jax.train.dqn import make_train
-    from terranav_jax.train.resolve import net_config
     from terranav_jax.train.run import StopFlag, run_stage
+
+    try:
+        from terranav_jax.train.resolve import net_config
+    except ImportError:  # a tree from before train/resolve.py (the comparison's "before")
+        from terranav_jax.train.config import net_config
+    sys.path.insert(0, str(Path(terranav_jax.__file__).resolve().parents[1] / "tests"))  # that tree's tiny.py
+    from tiny import tiny_config
 
     enable_compilation_cache()
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,15 +1,18 @@
 """Shared test set-up: JAX's persistent compilation cache, so MJX compiles once per machine, and
-XLA's backend optimisation off: the suite's time is compiles (an MJX step inside a loop takes
-10-40 s to compile, and runs for milliseconds), and LLVM's optimisation passes are ~30 % of each.
-Every process of the suite (subprocess tests inherit the environment) compiles the same way, so
-bit-for-bit comparisons between them hold. `TERRANAV_TEST_XLA_OPT=1` keeps XLA's default."""
+XLA:CPU set to compile fast: the suite's time is compiles (an MJX step inside a loop takes 10-40 s
+to compile, and runs for milliseconds). LLVM's optimisation passes off saved ~30 % of each compile,
+and XLA's elemental emitters instead of its newer fusion emitters ~30 % more (the tiny training
+chunk: 39 s -> 28 s). Every process of the suite (subprocess tests inherit the environment)
+compiles the same way, so bit-for-bit comparisons between them hold. `TERRANAV_TEST_XLA_OPT=1`
+keeps XLA's defaults."""
 
 import os
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ.get("TERRANAV_TEST_XLA_OPT") != "1":
-    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0"]).strip()
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), "--xla_backend_optimization_level=0",
+                                        "--xla_cpu_use_fusion_emitters=false"]).strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -214,14 +214,15 @@ def test_killed_at_random_moments_resumes_to_the_uninterrupted_run(tiny_trainer,
             kills += 1
         if proc.returncode == 0:
             break
-        run_dir = _run_dir(tmp_path)
-        if not (run_dir / "config.yaml").exists():  # killed before the run folder was written
+        runs = tmp_path / "runs"
+        made = [p for p in runs.iterdir() if not p.is_symlink()] if runs.is_dir() else []
+        if not made or not (made[0] / "config.yaml").exists():  # killed before the run folder was written
             import shutil
 
-            shutil.rmtree(tmp_path / "runs")
+            shutil.rmtree(runs, ignore_errors=True)
             proc = _cli(["--config", str(cfg)], tmp_path)
         else:
-            proc = _cli(["--resume", str(run_dir)], tmp_path)
+            proc = _cli(["--resume", str(made[0])], tmp_path)
     proc.wait(timeout=300)
     assert proc.returncode == 0, proc.stderr.read()[-2000:]
     assert kills >= 1
