@@ -40,6 +40,19 @@ at 95/100 and survive only because the test is strict (``>=`` would keep 18). Th
 loop bounds would instead keep nothing. Also note that
 the v = 0 group (turning on the spot) is a single point at the origin for every w, so it
 is always covered by the next group and never survives: there is no stop action.
+
+**A second reading, ``reading="fastest_first"``** (our option, `LatticeConfig.reading`):
+the groups are pruned one at a time from the fastest down, and a candidate is dropped only
+when a trajectory *already kept* (of a faster group) covers it by the same test. The v_max
+group is kept whole; a slower arc goes when a kept faster arc of similar curvature covers
+it, and stays when it turns tighter than any kept faster arc can (curvature w / v beyond
+w_max / v_max). That keeps several speeds, with tighter turns at low speed, which the
+simultaneous reading cannot: a set that "covers the vehicle's possible motion trajectories
+while maintaining diversity". For the paper's grid it keeps 27 actions: the 21 at 1.0 m/s
+and w = +-1 at 0.8, 0.6 and 0.4 m/s (turn radius v / |w| down to 0.4 m instead of 1 m; 4
+speeds). A slower arc that turns no tighter than a faster one is still a near-prefix of it,
+so driving straight stays at v_max in both readings. `python -m terranav_jax.actions
+--reading fastest_first --plot fig4.png` draws it.
 """
 
 from __future__ import annotations
@@ -66,6 +79,16 @@ class LatticeConfig:
     dt: float = 0.01
     overlap_radius: float = 0.05  # metres
     overlap_threshold: float = 0.95  # fraction of a trajectory's points
+    # "simultaneous": every candidate tested against all others (Algorithm 1 as written);
+    # "fastest_first": groups pruned fastest first, only kept arcs cover (module doc)
+    reading: str = "simultaneous"
+
+    def __post_init__(self):
+        if self.reading not in READINGS:
+            raise ValueError(f"reading: must be one of {list(READINGS)}, got {self.reading!r}")
+
+
+READINGS = ("simultaneous", "fastest_first")
 
 
 def _grid(lo: float, hi: float, res: float) -> np.ndarray:
@@ -127,6 +150,17 @@ def _keep_from_counts(counts, groups, steps: int, threshold: float) -> np.ndarra
     return ~np.any((counts > threshold * steps) & other_group, axis=1)
 
 
+def _keep_fastest_first(counts, groups, steps: int, threshold: float) -> np.ndarray:
+    """The fastest_first reading: group by group from the fastest, a candidate stays unless a
+    trajectory kept so far (all of faster groups) covers more than `threshold` of it."""
+    keep = np.zeros(len(groups), bool)
+    covers = counts > threshold * steps
+    for g in np.unique(groups)[::-1]:
+        members = groups == g
+        keep[members] = ~np.any(covers[members][:, keep], axis=1)
+    return keep
+
+
 @functools.lru_cache(maxsize=16)
 def lattice_cover_counts(cfg: LatticeConfig = LatticeConfig()) -> np.ndarray:
     """`covered_counts` of `candidate_trajectories(cfg)`, cached (read-only)."""
@@ -139,7 +173,9 @@ def lattice_cover_counts(cfg: LatticeConfig = LatticeConfig()) -> np.ndarray:
 def keep_mask(cfg: LatticeConfig = LatticeConfig()) -> np.ndarray:
     """(T,) bool over `candidate_actions(cfg)`: which candidates Algorithm 1 keeps. Cached."""
     _, trajectories, groups = candidate_trajectories(cfg)
-    keep = _keep_from_counts(lattice_cover_counts(cfg), groups, trajectories.shape[1], cfg.overlap_threshold)
+    rule = _keep_fastest_first if cfg.reading == "fastest_first" else _keep_from_counts
+    keep = rule(lattice_cover_counts(dataclasses.replace(cfg, reading="simultaneous")), groups,
+                trajectories.shape[1], cfg.overlap_threshold)
     keep.setflags(write=False)
     return keep
 
@@ -176,7 +212,7 @@ def plot_lattice(cfg: LatticeConfig, path: str) -> int:
     sm = plt.cm.ScalarMappable(cmap="viridis", norm=plt.Normalize(cfg.v_min, cfg.v_max))
     fig.colorbar(sm, ax=axes, label="linear velocity v (m/s)", shrink=0.8)
     fig.suptitle(
-        f"Lattice action space: {cfg.horizon:g} s rollouts, dt {cfg.dt:g} s, "
+        f"Lattice action space ({cfg.reading} reading): {cfg.horizon:g} s rollouts, dt {cfg.dt:g} s, "
         f"overlap radius {cfg.overlap_radius:g} m, threshold {cfg.overlap_threshold:g}"
     )
     fig.savefig(path, dpi=120, bbox_inches="tight")
@@ -188,8 +224,10 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Algorithm 1: lattice-graph action pruning.")
     parser.add_argument("--plot", metavar="PNG", help="write Fig. 4 (all vs kept trajectories)")
     parser.add_argument("--list", action="store_true", help="print the kept (v, w) pairs")
+    parser.add_argument("--reading", choices=READINGS, default="simultaneous",
+                        help="how Algorithm 1 is read (module doc; default %(default)s)")
     args = parser.parse_args(argv)
-    cfg = LatticeConfig()
+    cfg = LatticeConfig(reading=args.reading)
     kept = lattice_actions(cfg)
     if args.plot:
         plot_lattice(cfg, args.plot)

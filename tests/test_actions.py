@@ -104,6 +104,27 @@ def test_paper_grid_keeps_21_full_speed_actions():
     np.testing.assert_array_equal(lattice.lattice_actions(LatticeConfig()), kept)  # deterministic
 
 
+def test_fastest_first_reading_keeps_tight_slow_turns_only_kept_arcs_cover():
+    """fastest_first: the v_max group whole, and a slower candidate kept exactly when no kept
+    faster trajectory covers more than 95 % of it (checked against the cover counts)."""
+    cfg = LatticeConfig(reading="fastest_first")
+    acts, trajectories, groups = lattice.candidate_trajectories(cfg)
+    keep = lattice.keep_mask(cfg)
+    assert keep[groups == groups.max()].all()
+    covers = lattice.lattice_cover_counts(LatticeConfig()) > 0.95 * trajectories.shape[1]
+    for i in np.flatnonzero(groups < groups.max()):
+        by_kept_faster = covers[i] & keep & (groups > groups[i])
+        assert keep[i] == (not by_kept_faster.any()), acts[i]
+    kept = lattice.lattice_actions(cfg)
+    speeds = np.unique(kept[:, 0])
+    assert len(speeds) >= 2 and kept.shape == (27, 2)
+    slow = kept[kept[:, 0] < 1.0]
+    np.testing.assert_allclose(np.abs(slow[:, 1]), 1.0)  # the slower ones turn tighter than any 1 m/s arc
+    assert set(map(tuple, lattice.lattice_actions(LatticeConfig()))) < set(map(tuple, kept))
+    with pytest.raises(ValueError, match="reading"):
+        LatticeConfig(reading="sideways")
+
+
 def test_cached_mask_is_read_only():
     mask = lattice.keep_mask(LatticeConfig(v_min=0.1, v_max=0.2, w_res=1.0))
     with pytest.raises(ValueError):
@@ -115,3 +136,5 @@ def test_cli_writes_the_plot_and_prints_the_count(tmp_path, capsys):
     lattice.main(["--plot", str(out)])
     assert out.stat().st_size > 10_000
     assert "kept 21 of 231" in capsys.readouterr().out
+    lattice.main(["--reading", "fastest_first", "--plot", str(out)])
+    assert "kept 27 of 231" in capsys.readouterr().out

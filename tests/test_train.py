@@ -445,6 +445,21 @@ def test_loaded_encoder_needs_its_sensor_settings():
         load_config(cur, ["stages.3.sensors.depth.noise_std=0.1"], check_sources=False)
 
 
+def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
+    from terranav_jax.train.dqn import stage_env_config
+
+    cfg = load_config(STAGE1, ["lattice_reading=fastest_first"])
+    assert net_config(cfg, cfg.stages[0]).num_actions == 27
+    assert stage_env_config(cfg.stages[0]).lattice_reading == "fastest_first"
+    assert net_config(load_config(STAGE1), load_config(STAGE1).stages[0]).num_actions == 21
+    with pytest.raises(ConfigError, match=r"lattice_reading: must be one of"):
+        load_config(STAGE1, ["lattice_reading=backwards"])
+    with pytest.raises(ConfigError, match=r"stage2_image\)\.load\.policy: stage 'stage1_pose' has other actions"):
+        load_config(CONFIG_DIR / "curriculum.yaml", ["stages.1.lattice_reading=fastest_first"], check_sources=False)
+    with pytest.raises(ConfigError, match=r"net\.num_actions: the action set decides it"):
+        load_config(STAGE1, ["net.num_actions=5"])
+
+
 def test_select_best_needs_validation_evaluations():
     with pytest.raises(ConfigError, match=r"select_best: needs eval_every > 0"):
         load_config(STAGE1, ["select_best=true", "eval_every=0"])

@@ -60,6 +60,7 @@ class EnvConfig:
     reward: RewardConfig = RewardConfig()
     drive: DriveConfig = DriveConfig()
     actions: tuple[tuple[float, float], ...] | None = None  # None: the lattice action set
+    lattice_reading: str = "simultaneous"  # which reading of Algorithm 1 (terranav_jax.actions)
     auto_reset: bool = True
     terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
     # Wheel-terrain contact in MJX: "mjx" (MJX's own collider, 4 contacts per wheel) or "closest"
@@ -154,9 +155,9 @@ class UGVEnv:
             self._data0 = mjx.put_data(self.mj_model, mujoco.MjData(self.mj_model), impl="jax")
         self._chassis_body = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "chassis")
         if config.actions is None:
-            from terranav_jax.actions import lattice_actions
+            from terranav_jax.actions import LatticeConfig, lattice_actions
 
-            actions = lattice_actions()
+            actions = lattice_actions(LatticeConfig(reading=config.lattice_reading))
         else:
             actions = np.asarray(config.actions, np.float32)
         self.actions = jnp.asarray(actions, jnp.float32)

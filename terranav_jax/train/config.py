@@ -66,6 +66,7 @@ class StageConfig:
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
+    lattice_reading: str = "simultaneous"  # Algorithm 1 as written, or "fastest_first" (actions.py)
     sensors: dict = dataclasses.field(default_factory=dict)  # sensor config overrides
     net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
     # modal separation

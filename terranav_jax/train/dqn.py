@@ -131,7 +131,8 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
         from terranav_jax.train.resolve import sensor_config
 
         sensors = sensor_config(sensed, stage.sensors)
-    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.wheel_contact)
+    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.wheel_contact,
+                     lattice_reading=stage.lattice_reading)
 
 
 def make_stage_env(stage: StageConfig) -> UGVEnv:

@@ -19,8 +19,17 @@ def net_config(cfg: RunConfig, stage: StageConfig):
                 raise _unknown(f"{where}.{k}", k, fields)
             if k == "modalities":
                 raise ConfigError(f"{where}.modalities: set the stage's `modalities` key instead")
+            if k == "num_actions":
+                raise ConfigError(f"{where}.num_actions: the action set decides it (the stage's `lattice_reading`)")
+    from terranav_jax.actions import READINGS, LatticeConfig, lattice_actions
+
+    if stage.lattice_reading not in READINGS:
+        raise ConfigError(f"stages.{stage.name}.lattice_reading: must be one of {list(READINGS)}, "
+                          f"got {stage.lattice_reading!r}")
     try:
-        return get_preset(cfg.net_preset, **{**cfg.net, **stage.net, "modalities": tuple(stage.modalities)})
+        num_actions = len(lattice_actions(LatticeConfig(reading=stage.lattice_reading)))
+        return get_preset(cfg.net_preset, **{**cfg.net, **stage.net, "modalities": tuple(stage.modalities),
+                                             "num_actions": num_actions})
     except KeyError as e:
         raise ConfigError(f"net_preset: {e.args[0]}") from None
     except (TypeError, ValueError) as e:

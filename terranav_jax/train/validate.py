@@ -166,6 +166,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                                       f"(its modalities: {list(cfg.stages[j].modalities)})")
                 if m in SENSOR_OF:
                     _check_same_sensor(cfg, st, cfg.stages[j], m, f"{p}.load.{m}")
+                if m == "policy" and cfg.stages[j].lattice_reading != st.lattice_reading:
+                    raise ConfigError(f"{p}.load.policy: stage {src!r} has other actions (lattice_reading "
+                                      f"{cfg.stages[j].lattice_reading!r}, here {st.lattice_reading!r}); its Q head "
+                                      f"cannot be loaded")
             elif check_sources:
                 path = Path(src)
                 if not stage_dir_has_checkpoint(path):
