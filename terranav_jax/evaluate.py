@@ -3,7 +3,7 @@
     python -m terranav_jax.evaluate --checkpoint RUN --scenario NAME_OR_YAML --episodes N
         [--seed S] [--json out.json] [--protocol random|fixed_seed|centreline]
         [--stage NAME] [--policy greedy|random|straight] [--reward R1|R2|R3|R]
-        [--set key=value ...] [--trajectories K]
+        [--set key=value ...] [--trajectories K] [--video out.gif|out.mp4 [--video-episode I]]
 
 ``--checkpoint`` is a run folder (``runs/<name>-<timestamp>/``; its last stage with a
 checkpoint, or ``--stage``) or one stage folder (``runs/<run>/<stage>``). Without a
@@ -304,8 +304,22 @@ def main(argv=None) -> int:
     p.add_argument("--stuck-progress", type=float, default=STUCK_PROGRESS,
                    help="metres toward the goal that count as progress (default %(default)s)")
     p.add_argument("--stop-stuck", action="store_true", help="end a stuck episode there, as a failure")
+    p.add_argument("--video", metavar="OUT", help="render one episode with MuJoCo's renderer to OUT (.gif, or "
+                   ".mp4 with the video extra), every control step, in real time")
+    p.add_argument("--video-episode", type=int, default=0, metavar="I", help="the episode --video renders "
+                   "(default %(default)s; one of the first --trajectories)")
     args = p.parse_args(argv)
     try:
+        if args.video:
+            from terranav_jax.report.video import check_video_path
+
+            why = check_video_path(args.video)
+            if why:
+                raise EvalError(f"--video {why}")
+            if not 0 <= args.video_episode < args.episodes:
+                raise EvalError(f"--video-episode: must be in [0, --episodes = {args.episodes}), "
+                                f"got {args.video_episode}")
+            args.trajectories = max(args.trajectories, args.video_episode + 1)
         policy_name = args.policy or ("greedy" if args.checkpoint else None)
         if policy_name is None:
             raise EvalError("give --checkpoint RUN (greedy policy) or --policy random|straight")
@@ -336,7 +350,23 @@ def main(argv=None) -> int:
     if args.json:
         js, npz = result.save(args.json)
         print(f"wrote {js} and {npz}")
+    if args.video:
+        info = render_video(result, env, args.video_episode, args.video)
+        print(f"wrote {info['path']}: episode {args.video_episode} ({info['outcome']}, {info['episode_steps']} "
+              f"steps), {info['frames']} frames at {info['size'][0]}x{info['size'][1]}")
     return 0
+
+
+def render_video(result: EvalResult, env, episode: int, path) -> dict:
+    """One kept episode of `result` rendered by MuJoCo (report.video) at one frame a control step."""
+    from terranav_jax.report.figures import episode_world
+    from terranav_jax.report.video import render_episode
+
+    length = int(result.records["episode_length"][episode])
+    ends = [k for k in M.OUTCOMES if bool(result.records[k][episode])]
+    info = render_episode(env, episode_world(result.worlds, episode), result.qpos[episode], length, path,
+                          frames=length + 1, fps=max(1, round(1.0 / env.config.control_dt)))
+    return {**info, "episode_steps": length, "outcome": ends[0] if ends else "unfinished"}
 
 
 if __name__ == "__main__":

@@ -103,7 +103,7 @@ def variant_name(net_cfg) -> str:
     return variant_of(net_cfg.modalities, net_cfg.image_encoder, net_cfg.use_lstm)
 
 
-def _find_stage(checkpoint: str | os.PathLike, stage: str | None):
+def find_stage(checkpoint: str | os.PathLike, stage: str | None):
     """(run_dir, stage_name, stage_dir) of a run folder or a stage folder."""
     from terranav_jax.train.checkpoint import stage_dir_has_checkpoint
 
@@ -152,7 +152,7 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
     The env config is the stage's (reward preset, sensors), with `reward` / `r_goal`
     overriding it when given, and `auto_reset=False`.
     """
-    cfg, st, stage_dir = _find_stage(checkpoint, stage)
+    cfg, st, stage_dir = find_stage(checkpoint, stage)
     from terranav_jax.nets import QNetwork, observation_shapes
     from terranav_jax.train import checkpoint as ckpt_lib
     from terranav_jax.train.config import ConfigError

@@ -16,6 +16,7 @@ import yaml
 
 from terranav_jax import evaluate as E
 from terranav_jax import metrics as M
+from terranav_jax import policies as P
 
 N, STEPS = 4, 20
 CAP = {"max_steps": STEPS}
@@ -112,6 +113,22 @@ def test_cli_writes_json_and_npz(tmp_path, capsys, flat):
         assert z["qpos"].shape[0] == N and z["hf_z"].shape == (N, 128, 128)
 
 
+def test_cli_renders_an_episode_to_a_gif(tmp_path, capsys, flat):
+    """--video: one frame a control step of the chosen episode, by MuJoCo's renderer (the same
+    compiled rollout as `flat`); the vehicle moves, so the frames differ."""
+    import imageio.v3 as iio
+
+    out = tmp_path / "ep.gif"
+    rc = E.main(["--policy", "straight", "--scenario", "flat_open", "--episodes", str(N), "--seed", "0",
+                 "--protocol", "fixed_seed", "--set", f"max_steps={STEPS}", "--trajectories", "0",
+                 "--video", str(out), "--video-episode", "1"])
+    assert rc == 0 and "wrote" in capsys.readouterr().out
+    frames = iio.imread(out, index=None)
+    length = int(flat.records["episode_length"][1])
+    chex.assert_shape(frames, (length + 1, 240, 320, frames.shape[-1]))
+    assert frames[..., :3].std() > 10 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
+
+
 def test_errors_come_before_any_compile(tmp_path, capsys, straight):
     with pytest.raises(E.EvalError, match="no_such_scene.*not found"):
         E.make_eval_env("no_such_scene", straight)
@@ -132,6 +149,11 @@ def test_errors_come_before_any_compile(tmp_path, capsys, straight):
     assert E.main(["--policy", "straight", "--scenario", "nowhere.yaml"]) == 2
     assert "not found" in capsys.readouterr().err
     assert E.main(["--scenario", "flat_open"]) == 2  # neither a checkpoint nor a policy
+    assert E.main(["--policy", "straight", "--scenario", "flat_open", "--video", str(tmp_path / "a.avi")]) == 2
+    assert ".gif or an .mp4" in capsys.readouterr().err
+    assert E.main(["--policy", "straight", "--scenario", "flat_open", "--episodes", "2", "--video",
+                   str(tmp_path / "a.gif"), "--video-episode", "2"]) == 2
+    assert "--video-episode" in capsys.readouterr().err
 
 
 def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
@@ -160,6 +182,18 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
         chex.assert_shape(q, (3, cfg.num_actions))
     with pytest.raises(E.EvalError, match="not a stage"):
         E.checkpoint_policy(run, stage="s9")
+    # exported as a model folder: the same policy, without the training state
+    from terranav_jax.train.export import ExportError, export_model, main as export_main
+
+    model = export_model(run, tmp_path / "model")
+    assert sorted(p.name for p in model.iterdir()) == ["config.yaml", "s1"]
+    pol = E.checkpoint_policy(model)
+    assert pol.stage == "s1" and pol.variant == "pose"
+    chex.assert_trees_all_equal(pol.params, jax.tree.map(np.asarray, params))
+    with pytest.raises(ExportError, match="exists"):
+        export_model(run, model)
+    assert export_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "m2")]) == 2
+    assert not (tmp_path / "m2").exists()
 
 
 def test_straight_policy_steers_at_the_goal():
@@ -169,5 +203,5 @@ def test_straight_policy_steers_at_the_goal():
 
     acts = jnp.asarray(lattice_actions())
     pose = jnp.zeros((3, 4, 4)).at[:, -1, 1].set(jnp.array([0.0, 0.4, -2.0]))  # bearing: ahead, left, far right
-    w = acts[jnp.argmax(E._straight_q(None, {"pose": pose}, None, acts), -1), 1]
+    w = acts[jnp.argmax(P._straight_q(None, {"pose": pose}, None, acts), -1), 1]
     np.testing.assert_allclose(np.asarray(w), [0.0, 0.6, -1.0], atol=0.051)

@@ -1,11 +1,12 @@
-"""A short GIF of one evaluated episode, rendered by MuJoCo's own renderer.
+"""A GIF or MP4 of one evaluated episode, rendered by MuJoCo's own renderer.
 
 The world of the episode (height field, obstacles, goal) and its qpos trajectory come from
 an evaluation's `.npz` sidecar. `UGVEnv.to_mujoco` turns the episode's first state into a
 native (MjModel, MjData); each frame then sets qpos, runs `mj_forward` and renders with
 `mujoco.Renderer` and a chase camera (free camera behind the vehicle, following its
 heading). Needs an OpenGL backend: `MUJOCO_GL=egl` (set here if unset) works on CPU
-machines through Mesa.
+machines through Mesa. GIF is written by imageio itself; MP4 needs its FFmpeg plugin
+(`pip install -e ".[video]"`, imageio-ffmpeg).
 """
 
 from __future__ import annotations
@@ -40,6 +41,34 @@ def episode_state(env, world: dict, qpos0: np.ndarray):
     return State(data=data, obs={}, reward=zero, done=jnp.zeros((), bool), metrics={}, info={"world": w})
 
 
+VIDEO_SUFFIXES = (".gif", ".mp4")
+
+
+def check_video_path(path) -> str | None:
+    """Why `path` cannot be written as a video (unknown suffix, no MP4 writer), or None."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        return f"{str(path)!r}: a video is a .gif or an .mp4, got {suffix or 'no suffix'!r}"
+    if suffix == ".mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            return f"{str(path)!r}: MP4 needs imageio-ffmpeg (pip install -e \".[video]\"); or write a .gif"
+    return None
+
+
+def write_video(path, images, fps: int) -> None:
+    """Frames (T, H, W, 3) uint8 to a looping GIF or an H.264 MP4, by the suffix of `path`."""
+    import imageio.v3 as iio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".mp4":
+        iio.imwrite(path, images, plugin="FFMPEG", fps=fps, macro_block_size=8)
+    else:
+        iio.imwrite(path, images, extension=".gif", duration=int(1000 / fps), loop=0)
+
+
 def _yaw(q):
     w, x, y, z = q[3], q[4], q[5], q[6]
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -49,9 +78,8 @@ def render_episode(env, world: dict, qpos: np.ndarray, length: int, path, frames
                    width: int = 320, height: int = 240, fps: int = 10, distance: float = 4.5,
                    elevation: float = -22.0) -> dict:
     """Renders `frames` evenly spaced steps of one episode (qpos (T+1, nq), `length` steps)
-    with a chase camera to a looping GIF at `path`. Returns what was written."""
+    with a chase camera to a GIF or MP4 at `path` (by its suffix). Returns what was written."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import imageio.v3 as iio
     import mujoco
 
     length = int(max(1, min(length, qpos.shape[0] - 1)))
@@ -74,7 +102,5 @@ def render_episode(env, world: dict, qpos: np.ndarray, length: int, path, frames
             cam.azimuth = math.degrees(yaw_s)
             renderer.update_scene(d, cam)
             images.append(renderer.render().copy())
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, np.stack(images), extension=".gif", duration=int(1000 / fps), loop=0)
+    write_video(path, np.stack(images), fps)
     return {"path": str(path), "frames": len(images), "size": [width, height], "steps": idx.tolist()}

@@ -160,6 +160,20 @@ class StageCheckpointer:
         self.manager.close()
 
 
+def save_params_only(stage_dir, step: int, params, meta: dict) -> None:
+    """A checkpoint of `params` alone (an exported model: `load_params` reads it, a stage's
+    `load:` and `evaluate --checkpoint` take it; its `state` item is a marker, so it cannot
+    resume training)."""
+    with ocp.CheckpointManager(Path(stage_dir).resolve() / "checkpoints",
+                               options=ocp.CheckpointManagerOptions(create=True, enable_async_checkpointing=False),
+                               item_names=ITEMS) as mngr:
+        mngr.save(int(step), args=ocp.args.Composite(
+            params=ocp.args.StandardSave(jax.tree.map(np.asarray, params)),
+            state=ocp.args.StandardSave({"exported": np.ones((), np.int32)}),
+            meta=ocp.args.JsonSave({**meta, "exported": True})), force=True)
+        mngr.wait_until_finished()
+
+
 def read_meta(stage_dir, step: int) -> dict:
     """The JSON meta item of one checkpoint (a small read: no arrays)."""
     directory = Path(stage_dir).resolve() / "checkpoints"
