@@ -26,7 +26,7 @@ vehicle was stuck or only slow. With `stop_stuck` (traced: the same program eith
 episode ends there, as a failure with none of the env's outcome flags.
 
 Records (per episode, arrays of `capacity`; entries >= n are zero): the outcome flags
-(`OUTCOMES`), stuck, episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
+(`FLAGS`), stuck, episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
 start_distance and final_distance (m to the goal), the per-term reward sums r_<term>_sum
 (`REWARD_TERMS`), and finished. `qpos` (keep, max_steps + 1, nq): the trajectories of
 episodes 0 .. keep-1, the final pose repeated after the episode's end; `worlds`: those
@@ -41,9 +41,9 @@ import jax
 import jax.numpy as jnp
 
 from terranav_jax.env.rewards import TERMS
-from terranav_jax.metrics import STUCK_PROGRESS, STUCK_WINDOW
+from terranav_jax.metrics import OUTCOMES, STUCK_PROGRESS, STUCK_WINDOW
 
-OUTCOMES = ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup", "strike")
+FLAGS = OUTCOMES + ("strike",)  # the per-episode booleans of a record: how it ended, and a chassis strike
 REWARD_TERMS = tuple(f"r_{t}" for t in TERMS)  # r_dis, r_target, r_obs, r_col, r_rp
 
 
@@ -76,7 +76,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         states = start(keys[:S], lanes[:S], sparams)
         ep = jnp.where(first < n, first, -1)  # the episode each slot runs (-1: none)
         zf, zb = jnp.zeros((E,), jnp.float32), jnp.zeros((E,), bool)
-        rec = {**{k: zb for k in OUTCOMES}, "stuck": zb, "episode_return": zf, "episode_length": zf, "travelled": zf,
+        rec = {**{k: zb for k in FLAGS}, "stuck": zb, "episode_return": zf, "episode_length": zf, "travelled": zf,
                "speed_sum": zf, "start_distance": zf, "final_distance": zf, "finished": zb,
                **{f"{t}_sum": zf for t in REWARD_TERMS}}
         slot_ep = jnp.where(ep >= 0, ep, E)
@@ -114,7 +114,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             # the finished episodes' records
             at = jnp.where(ends, ep, E)
             r = dict(c["rec"])
-            for k in OUTCOMES:
+            for k in FLAGS:
                 r[k] = r[k].at[at].set(m[k] & new.done, mode="drop")
             r["stuck"] = r["stuck"].at[at].set(stuck, mode="drop")
             for k in ("episode_return", "episode_length", "travelled"):

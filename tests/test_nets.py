@@ -12,7 +12,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
 from terranav_jax.nets import (
@@ -21,7 +20,6 @@ from terranav_jax.nets import (
     QNetwork,
     count_params,
     dummy_observation,
-    freeze_optimizer,
     get_preset,
     get_variant,
     init_params,
@@ -29,8 +27,6 @@ from terranav_jax.nets import (
     module_param_counts,
     param_shapes,
     q_values,
-    stop_frozen_gradients,
-    trainable_mask,
 )
 from terranav_jax.nets.encoders import Conv, PointNetEncoder, adaptive_avg_pool
 
@@ -234,46 +230,6 @@ def test_dueling_head_removes_the_mean_advantage(full):
     np.testing.assert_allclose(q_values(cfg, shifted, obs), q, atol=1e-4)
 
 
-# ---------------------------------------------------------------- frozen modules (Table II)
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def loss_grads(cfg, frozen, params, obs):
-    """Gradients of a squared-Q loss; `frozen` modules behind stop_frozen_gradients."""
-    loss = lambda p: (QNetwork(cfg).apply({"params": stop_frozen_gradients(p, frozen)}, obs) ** 2).mean()  # noqa: E731
-    return jax.grad(loss)(params)
-
-
-def test_frozen_modules_get_zero_gradients_and_no_updates(full):
-    cfg, _, params = full
-    obs = random_obs(cfg, (2,))
-    frozen = ("pose", "image")
-    mask = trainable_mask(params, frozen)
-    chex.assert_trees_all_equal_structs(mask, params)
-    assert all(jax.tree.leaves(mask["point"])) and not any(jax.tree.leaves(mask["image"]))
-
-    grads = loss_grads(cfg, frozen, params, obs)
-    for name in frozen:
-        for leaf in jax.tree.leaves(grads[name]):
-            np.testing.assert_array_equal(leaf, 0.0)
-    for name in ("point", "policy"):
-        assert any(np.abs(leaf).max() > 0 for leaf in jax.tree.leaves(grads[name]))
-
-    # the optimizer leaves frozen modules bit-identical even when fed non-zero gradients
-    raw_grads = jax.tree.map(jnp.ones_like, params)
-    tx = freeze_optimizer(optax.adam(1e-2), params, frozen)
-
-    @jax.jit
-    def adam_step(params, grads):
-        updates, _ = tx.update(grads, tx.init(params), params)
-        return optax.apply_updates(params, updates)
-
-    new = adam_step(params, raw_grads)
-    for name in frozen:
-        chex.assert_trees_all_equal(new[name], params[name])
-    assert not np.allclose(new["policy"]["value"]["kernel"], params["policy"]["value"]["kernel"])
-
-
 def test_load_modules_copies_named_modules_and_rejects_mismatches(full):
     cfg, _, params = full
     pose_only = fake_params(dataclasses.replace(cfg, modalities=("pose",)), seed=7)
@@ -284,7 +240,7 @@ def test_load_modules_copies_named_modules_and_rejects_mismatches(full):
     with pytest.raises(KeyError, match="image"):
         load_modules(params, pose_only, ["image"])
     with pytest.raises(KeyError, match="nope"):
-        trainable_mask(params, ["nope"])
+        load_modules(params, params, ["nope"])
     wider = param_shapes(dataclasses.replace(cfg, pose_hidden=(32, 128)))
     with pytest.raises(ValueError, match="pose"):
         load_modules(params, wider, ["pose"])

@@ -11,11 +11,8 @@ from terranav_jax.nets.config import (
 )
 from terranav_jax.nets.params import (
     count_params,
-    freeze_optimizer,
     load_modules,
     module_param_counts,
-    stop_frozen_gradients,
-    trainable_mask,
 )
 from terranav_jax.nets.qnet import (
     DuelingPolicy,
@@ -38,11 +35,8 @@ __all__ = [
     "get_preset",
     "get_variant",
     "count_params",
-    "freeze_optimizer",
     "load_modules",
     "module_param_counts",
-    "stop_frozen_gradients",
-    "trainable_mask",
     "DuelingPolicy",
     "QNetwork",
     "STACKED",

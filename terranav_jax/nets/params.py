@@ -1,12 +1,8 @@
-"""Parameter-tree helpers for the modal-separation curriculum (Table II): load, freeze, count.
+"""Parameter-tree helpers for the modal-separation curriculum (Table II): load and count.
 
 `params` is the 'params' collection of `QNetwork`, i.e. a dict whose top-level keys are
-module names ('pose', 'image', 'point', 'laser', 'rgb', 'policy').
-
-Freezing needs care with optax: `optax.masked(tx, mask)` passes the *raw gradient* through
-as the update of masked-out leaves, so it does not freeze them. Use `freeze_optimizer`
-(multi_transform with set_to_zero), and `stop_frozen_gradients` inside the loss so XLA
-also skips the backward pass through frozen encoders.
+module names ('pose', 'image', 'point', 'laser', 'rgb', 'policy'). Freezing is the trainer's
+(`train.dqn.split_params`: frozen modules live outside the optimiser and the gradient).
 """
 
 from __future__ import annotations
@@ -15,31 +11,12 @@ from typing import Iterable, Sequence
 
 import jax
 import numpy as np
-import optax
 
 
 def _check_modules(params, modules: Iterable[str], what: str) -> None:
     missing = [m for m in modules if m not in params]
     if missing:
         raise KeyError(f"{what}: module(s) {missing} not in params (it has {sorted(params)})")
-
-
-def trainable_mask(params: dict, frozen: Sequence[str]) -> dict:
-    """Pytree of bools like `params`: False under the top-level modules in `frozen`."""
-    _check_modules(params, frozen, "trainable_mask")
-    return {name: jax.tree.map(lambda _: name not in frozen, sub) for name, sub in params.items()}
-
-
-def freeze_optimizer(tx: optax.GradientTransformation, params: dict, frozen: Sequence[str]):
-    """`tx` on trainable leaves, exactly-zero updates on the frozen modules."""
-    labels = jax.tree.map(lambda t: "train" if t else "frozen", trainable_mask(params, frozen))
-    return optax.multi_transform({"train": tx, "frozen": optax.set_to_zero()}, labels)
-
-
-def stop_frozen_gradients(params: dict, frozen: Sequence[str]) -> dict:
-    """Same values; gradients w.r.t. the frozen modules are zero (and never computed)."""
-    _check_modules(params, frozen, "stop_frozen_gradients")
-    return {k: jax.lax.stop_gradient(v) if k in frozen else v for k, v in params.items()}
 
 
 def _widened(path: str, leaf, src):

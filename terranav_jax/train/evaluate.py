@@ -17,7 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from terranav_jax.rollout import OUTCOMES, REWARD_TERMS, make_rollout
+from terranav_jax.metrics import OUTCOMES
+from terranav_jax.rollout import FLAGS, REWARD_TERMS, make_rollout
 
 _CACHE: dict = {}
 
@@ -126,7 +127,7 @@ def summarize(records: dict[str, np.ndarray]) -> dict[str, Any]:
     """Rates and means over the episodes of `evaluate_policy` (plain floats, JSON-safe)."""
     n = len(records["success"])
     out: dict[str, Any] = {"episodes": int(n)}
-    for k in OUTCOMES:
+    for k in FLAGS:
         out[f"{k}_rate"] = float(np.mean(records[k])) if n else 0.0
     for k in ("episode_return", "episode_length", "travelled", "speed_mean"):
         out[f"{k}_mean"] = float(np.mean(records[k])) if n else 0.0
@@ -140,4 +141,4 @@ def summarize(records: dict[str, np.ndarray]) -> dict[str, Any]:
     return out
 
 
-__all__ = ["OUTCOMES", "REWARD_TERMS", "Evaluator", "evaluate_policy", "evaluator", "summarize"]
+__all__ = ["FLAGS", "OUTCOMES", "REWARD_TERMS", "Evaluator", "evaluate_policy", "evaluator", "summarize"]

@@ -72,14 +72,8 @@ def sensor_config(modalities: tuple[str, ...], overrides: dict):
     local point cloud, 'laser' -> 10-beam laser scan, 'rgb' -> shaded RGB image). `overrides`
     is the stage's resolved `sensors` mapping: 'preset' (cpu / paper sensor defaults) and
     per-sensor field values ({'depth': {...}, 'points': {...}, 'laser': {...}, 'rgb': {...}})."""
-    try:
-        from terranav_jax.env import sensors
-    except ImportError as e:  # pragma: no cover - depends on the sensors work
-        raise ConfigError(f"modalities {list(modalities)} need terranav_jax.env.sensors: {e}") from None
-    cls = getattr(sensors, "SensorConfig", None)
-    if cls is None or not hasattr(sensors, "make_sense_fn"):  # pragma: no cover
-        raise ConfigError(f"modalities {list(modalities)}: terranav_jax.env.sensors has no "
-                          f"SensorConfig / make_sense_fn yet (the env cannot sense)")
+    from terranav_jax.env.sensors import SensorConfig as cls
+
     wanted = tuple(SENSOR_OF[m] for m in modalities)
     overrides = dict(overrides or {})
     preset = overrides.pop("preset", "cpu")
