@@ -7,6 +7,7 @@ custom YAML reuse the compile).
 
 import collections
 import json
+from pathlib import Path
 
 import chex
 import jax
@@ -194,6 +195,19 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
         export_model(run, model)
     assert export_main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "m2")]) == 2
     assert not (tmp_path / "m2").exists()
+
+
+def test_the_shipped_model_loads_as_the_curricula_final_network():
+    """models/curriculum-cpu (train.export of a `make train` run's stage 4): the full cpu-preset
+    network, its parameters in the shapes that network declares, about a megabyte."""
+    from terranav_jax.nets import NetConfig, param_shapes
+
+    model = Path(__file__).resolve().parents[1] / "models" / "curriculum-cpu"
+    pol = E.checkpoint_policy(model)
+    assert pol.stage == "stage4_full" and pol.variant == "pose_image_point"
+    chex.assert_trees_all_equal_shapes(pol.params, param_shapes(NetConfig(**pol.net)))
+    size = sum(f.stat().st_size for f in model.rglob("*") if f.is_file())
+    assert size < 3e6, size
 
 
 def test_straight_policy_steers_at_the_goal():
