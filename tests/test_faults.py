@@ -75,7 +75,7 @@ def test_resume_takes_a_smaller_lr_but_refuses_a_changed_shape(tiny_trainer, tmp
         read_run_config(run_dir, ["num_envs=8", "resets_per_step=2", "buffer_size=512"])
     assert (run_dir / "config.yaml").read_text() == before  # a refused change is not written
     cfg_lr = read_run_config(run_dir, ["stages.a.lr=3e-4", "iterations=18"])
-    assert cfg_lr.stages[0].lr == 3e-4 and "lr: 0.0003" in (run_dir / "config.yaml").read_text()
+    assert cfg_lr.stages[0].learner.lr == 3e-4 and "lr: 0.0003" in (run_dir / "config.yaml").read_text()
     result = run_stage(run_dir, cfg_lr, 0, StopFlag(), progress=False, trainer=trainer)
     assert result["iterations"] == 18
 
@@ -237,7 +237,8 @@ def test_a_full_disk_stops_cleanly_and_the_run_resumes(tiny_trainer, uninterrupt
     proc = _cli(["--config", str(cfg)], tmp_path, limit_bytes=60_000)  # room for logs, not for a checkpoint
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err[-2000:]
-    last = [ln for ln in err.splitlines() if ln.strip()][-1]  # (orbax logs its own traceback before)
+    # orbax logs its own traceback before, from another thread, which may leave indentation on our line
+    last = [ln.strip() for ln in err.splitlines() if ln.strip()][-1]
     assert last.startswith("[train] stopped:") and "cannot write" in last and "--resume" in last, err[-2000:]
     proc = _cli(["--resume", str(_run_dir(tmp_path))], tmp_path)
     _, err = proc.communicate(timeout=300)
