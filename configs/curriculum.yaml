@@ -28,82 +28,63 @@ name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
 defaults:
-  num_envs: 128
-  chunk_iterations: 50          # iterations per jitted call (logs, checkpoints, evaluations between)
-  learning_starts: 5000         # env steps stored before the first update
-  target_period: 50             # hard target copy every 50 gradient steps
-  reward_scale: 0.1             # the learner sees rewards / 10 (logs and evals are raw)
-  eval_episodes: 100
-  eval_every: 50
-  select_best: true
-  checkpoint_every: 100
+  collection:
+    num_envs: 128
+    chunk_iterations: 50        # iterations per jitted call (logs, checkpoints, evaluations between)
+    checkpoint_every: 100
+  learner:
+    learning_starts: 5000       # env steps stored before the first update
+    target_period: 50           # hard target copy every 50 gradient steps
+    reward_scale: 0.1           # the learner sees rewards / 10 (logs and evals are raw)
+  selection:
+    eval_episodes: 100
+    eval_every: 50
+    select_best: true
 stages:
   - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
-    scenario: flat_open
-    modalities: [pose]
-    reward: R1
-    r_goal: 500
-    num_envs: 256
-    iterations: 400             # 102k env steps
-    batch_size: 1024            # Table III
-    updates_per_iteration: 4    # replay ratio 4 x 1024 / 256 = 16
-    buffer_size: 200000
-    success_bar: 0.95
+    task: {scenario: flat_open, modalities: [pose], reward: R1, r_goal: 500}
+    collection: {num_envs: 256, iterations: 400}            # 102k env steps
+    learner:
+      batch_size: 1024          # Table III
+      updates_per_iteration: 4  # replay ratio 4 x 1024 / 256 = 16
+    replay: {buffer_size: 200000}
+    selection: {success_bar: 0.95}
   - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
-    scenario: flat_obstacle
-    modalities: [pose, image]
-    reward: R2
-    r_goal: 1000
-    load: {pose: stage1_pose, policy: stage1_pose}
-    freeze: [pose]
-    iterations: 600             # 77k env steps
-    batch_size: 32              # Table III
-    updates_per_iteration: 8    # replay ratio 8 x 32 / 128 = 2
-    buffer_size: 50000          # raw 50 x 50 float16 depth frames: ~5 kB per transition
-    success_bar: 0.90
+    task: {scenario: flat_obstacle, modalities: [pose, image], reward: R2, r_goal: 1000}
+    transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
+    collection: {iterations: 600}                           # 77k env steps
+    learner:
+      batch_size: 32            # Table III
+      updates_per_iteration: 8  # replay ratio 8 x 32 / 128 = 2
+    replay: {buffer_size: 50000}  # raw 50 x 50 float16 depth frames: ~5 kB per transition
+    selection: {success_bar: 0.90}
   - name: stage3_point          # Pose + Point, rugged_open, R3; pose loaded and frozen
-    scenario: rugged_open
-    modalities: [pose, point]
-    reward: R3
-    r_goal: 1000
-    load: {pose: stage1_pose, policy: stage1_pose}
-    freeze: [pose]
-    num_envs: 32
-    chunk_iterations: 250
-    iterations: 4500            # 144k env steps per restart
-    restarts: 2                 # two training keys, the better on validation kept
-    eval_every: 250
-    checkpoint_every: 500
-    screen_episodes: 20
-    screen_margin: 0.2
-    batch_size: 32
-    updates_per_iteration: 2    # replay ratio 2
-    gamma: 0.97                 # rough terrain (see the header)
-    n_step: 3
-    r_overturn: -100
-    huber_delta: 10.0
-    buffer_size: 100000         # ~0.4 kB per transition (64 float16 points): 40 MB
-    success_bar: 0.85
+    task: {scenario: rugged_open, modalities: [pose, point], reward: R3, r_goal: 1000,
+           r_overturn: -100}    # rough terrain (see the header)
+    transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
+    collection:
+      num_envs: 32
+      chunk_iterations: 250
+      iterations: 4500          # 144k env steps per restart
+      checkpoint_every: 500
+    learner:
+      batch_size: 32
+      updates_per_iteration: 2  # replay ratio 2
+      gamma: 0.97               # rough terrain (see the header)
+      n_step: 3
+      huber_delta: 10.0
+    replay: {buffer_size: 100000}  # ~0.4 kB per transition (64 float16 points): 40 MB
+    selection:
+      restarts: 2               # two training keys, the better on validation kept
+      eval_every: 250
+      screen_episodes: 20
+      screen_margin: 0.2
+      success_bar: 0.85
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
-    scenario: rugged_obstacle
-    modalities: [pose, image, point]
-    reward: R
-    r_goal: 1000
-    load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
-    freeze: [pose, image, point]
-    num_envs: 32
-    chunk_iterations: 250
-    iterations: 4500            # 144k env steps per restart
-    restarts: 2
-    eval_every: 500
-    checkpoint_every: 500
-    screen_episodes: 20
-    screen_margin: 0.2
-    batch_size: 32
-    updates_per_iteration: 2    # replay ratio 2
-    gamma: 0.97                 # as stage 3
-    n_step: 3
-    r_overturn: -100
-    huber_delta: 10.0
-    buffer_size: 100000         # frozen encoders: the replay keeps their features (~0.7 kB per transition)
-    success_bar: 0.90
+    base: "#stage3_point"       # stage 3's rough-terrain learner and collection, except:
+    task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R}
+    transfer:
+      load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
+      freeze: [pose, image, point]
+    replay: {buffer_size: 100000}  # frozen encoders: the replay keeps their features (~0.7 kB per transition)
+    selection: {eval_every: 500, success_bar: 0.90}

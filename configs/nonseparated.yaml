@@ -6,19 +6,9 @@ seed: 0
 net_preset: cpu
 stages:
   - name: nonseparated
-    scenario: rugged_obstacle
-    modalities: [pose, image, point]
-    reward: R
-    r_goal: 1000
-    num_envs: 32
-    iterations: 3000
-    chunk_iterations: 250
-    batch_size: 32
-    updates_per_iteration: 2
-    learning_starts: 5000
-    target_period: 50
-    reward_scale: 0.1
-    buffer_size: 50000
-    eval_episodes: 100
-    checkpoint_every: 500
-    success_bar: 0.90
+    task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R, r_goal: 1000}
+    collection: {num_envs: 32, iterations: 3000, chunk_iterations: 250, checkpoint_every: 500}
+    learner: {batch_size: 32, updates_per_iteration: 2, learning_starts: 5000, target_period: 50,
+              reward_scale: 0.1}
+    replay: {buffer_size: 50000}
+    selection: {eval_episodes: 100, success_bar: 0.90}

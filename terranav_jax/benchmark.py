@@ -228,7 +228,7 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
 
     if config is not None:
         cfg, stage = file_stage_config(config, num_envs)
-        num_envs, iterations = stage.num_envs, stage.chunk_iterations
+        num_envs, iterations = stage.collection.num_envs, stage.collection.chunk_iterations
     else:
         cfg, stage = train_stage_config(kind, num_envs or 32, iterations, chunks, buffer_size)
     devs = _devices_for(num_envs, devices)
@@ -251,9 +251,9 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
     jax.block_until_ready((state, metrics))
     wall = time.perf_counter() - t0
     its = chunks * iterations
-    return {"stage": kind, "scenario": stage.scenario, "modalities": list(stage.modalities), "n": num_envs,
-            "devices": len(devs) if devs else 1, "iterations": its, "batch_size": stage.batch_size,
-            "grad_steps": int(state.grad_steps) - g0, "buffer_size": stage.buffer_size,
+    return {"stage": kind, "scenario": stage.task.scenario, "modalities": list(stage.task.modalities), "n": num_envs,
+            "devices": len(devs) if devs else 1, "iterations": its, "batch_size": stage.learner.batch_size,
+            "grad_steps": int(state.grad_steps) - g0, "buffer_size": stage.replay.buffer_size,
             "init_s": init_s, "compile_s": compile_s, "warmup_chunk_s": warmup_s, "wall_s": wall,
             "iterations_per_s": its / wall, "env_steps_per_s": its * num_envs / wall,
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib()}
@@ -380,7 +380,7 @@ def main(argv=None) -> int:
             ap.error(f"--train-config: {e}")
         stages = [train_file.name]
         if args.train_envs is None:
-            train_envs = [train_file.num_envs]
+            train_envs = [train_file.collection.num_envs]
     if isinstance(devices, int):
         odd = [n for n in sizes + (train_envs if args.train else []) if n % devices]
         if odd:

@@ -18,13 +18,16 @@ collision           bool    d_obs < 0.8 m or a chassis strike on the terrain
 timeout             bool    hit the scenario's max_steps
 out_of_bounds       bool    left the height field
 blowup              bool    physics produced NaN / inf
+strike              bool    the chassis touched the terrain (optional; False if absent)
+stuck               bool    no progress toward the goal when it ended (optional; False if absent)
 episode_return      float   sum of the step rewards of the episode
 episode_length      int     control steps taken (>= 1)
 travelled           float   path length driven (m), horizontal
 ==================  ======  ==============================================================
 
-Episode metrics (`episode_metrics`, the JSON keys of the evaluate CLI)
------------------------------------------------------------------------
+Episode metrics (`episode_metrics`: the one summary of a set of episodes, the JSON keys of the
+evaluate CLI and of the trainer's evaluations, eval_final.json and done.json)
+-----------------------------------------------------------------------------------------------
 ``success_rate``            fraction of episodes that reached the goal
 ``overturn_rate``           fraction that ended by overturning
 ``collision_rate``          fraction that ended by a collision (obstacle or terrain strike)
@@ -33,8 +36,10 @@ Episode metrics (`episode_metrics`, the JSON keys of the evaluate CLI)
 ``single_step_reward``      sum of returns / sum of steps: the mean reward per control step
                             over every step of every episode
 ``avg_episode_reward``      mean ``episode_return`` over episodes
-plus ``episodes``, ``timeout_rate``, ``out_of_bounds_rate``, ``blowup_rate`` and
-``avg_episode_length_steps``. The outcome rates of one episode set add up to 1.
+plus ``episodes``, ``timeout_rate``, ``out_of_bounds_rate``, ``blowup_rate``,
+``strike_rate`` (the chassis touched the terrain; not an outcome), ``avg_episode_length_steps``,
+``avg_travelled_m``, ``stuck_rate`` and ``timeout_stuck_rate`` (terranav_jax.rollout's stuck
+rule). The outcome rates of one episode set add up to 1.
 
 Training-curve statistics (`training_progress`, Table VI; `convergence`, Tables IV and VI)
 ----------------------------------------------------------------------------------------
@@ -76,8 +81,8 @@ METRIC_KEYS = {
     "single_step_reward": "Single Step Reward",
     "avg_episode_reward": "Average Episode Reward",
 }
-EXTRA_KEYS = ("episodes", "timeout_rate", "out_of_bounds_rate", "blowup_rate", "avg_episode_length_steps",
-              "stuck_rate", "timeout_stuck_rate")
+EXTRA_KEYS = ("episodes", "timeout_rate", "out_of_bounds_rate", "blowup_rate", "strike_rate",
+              "avg_episode_length_steps", "avg_travelled_m", "stuck_rate", "timeout_stuck_rate")
 
 # The stuck rule of terranav_jax.rollout: no STUCK_PROGRESS metres toward the goal in STUCK_WINDOW steps
 STUCK_WINDOW = 50
@@ -102,7 +107,7 @@ def as_columns(records: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> dict
             raise KeyError(f"episode records need a {k!r} field (have: {sorted(cols)})")
     n = len(cols["episode_return"])
     out = {}
-    for k in OUTCOMES + ("stuck",):
+    for k in OUTCOMES + ("strike", "stuck"):
         v = cols.get(k, np.zeros(n, bool))
         out[k] = np.asarray(v).astype(bool).reshape(-1)
     for k in ("episode_return", "episode_length", "travelled"):
@@ -136,7 +141,9 @@ def episode_metrics(records, control_dt: float = 0.1) -> dict[str, Any]:
     out["timeout_rate"] = float(c["timeout"].mean())
     out["out_of_bounds_rate"] = float(c["out_of_bounds"].mean())
     out["blowup_rate"] = float(c["blowup"].mean())
+    out["strike_rate"] = float(c["strike"].mean())  # chassis touched the terrain (not an outcome)
     out["avg_episode_length_steps"] = float(c["episode_length"].mean())
+    out["avg_travelled_m"] = float(c["travelled"].mean())
     # stuck (terranav_jax.rollout): no progress toward the goal over the last window when it ended
     out["stuck_rate"] = float(c["stuck"].mean())
     out["timeout_stuck_rate"] = float((c["stuck"] & c["timeout"]).mean())

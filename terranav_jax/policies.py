@@ -105,8 +105,6 @@ def variant_name(net_cfg) -> str:
 
 def find_stage(checkpoint: str | os.PathLike, stage: str | None):
     """(run_dir, stage_name, stage_dir) of a run folder or a stage folder."""
-    from terranav_jax.train.checkpoint import stage_dir_has_checkpoint
-
     path = Path(checkpoint)
     if not path.exists():
         raise EvalError(f"--checkpoint: {str(path)!r} does not exist (expected a run folder runs/<name>-<time>/ "
@@ -123,23 +121,24 @@ def find_stage(checkpoint: str | os.PathLike, stage: str | None):
                         f"folder (with checkpoints/)")
     if not (run_dir / "config.yaml").exists():
         raise EvalError(f"--checkpoint: {str(run_dir)!r} has no config.yaml (the stage's network is unknown)")
-    from terranav_jax.train.config import ConfigError, build_config
-    from terranav_jax.train.files import RunFileError, read_yaml
+    from terranav_jax.train.config import ConfigError
+    from terranav_jax.train.rundir import open_run
 
     try:
-        cfg = build_config(read_yaml(run_dir / "config.yaml"))
-    except (ConfigError, RunFileError) as e:
-        raise EvalError(f"--checkpoint: {run_dir / 'config.yaml'}: {e}") from None
+        run = open_run(run_dir)
+    except ConfigError as e:
+        raise EvalError(f"--checkpoint: {e}") from None
+    cfg = run.config
     names = [s.name for s in cfg.stages]
     if name is None:
-        with_ckpt = [n for n in names if stage_dir_has_checkpoint(run_dir / n)]
+        with_ckpt = [n for n in names if run.stage(n).has_checkpoint]
         if not with_ckpt:
             raise EvalError(f"--checkpoint: no stage of {str(run_dir)!r} has a checkpoint yet (stages: "
                             f"{', '.join(names)})")
         name = with_ckpt[-1]
     if name not in names:
         raise EvalError(f"--stage: {name!r} is not a stage of {str(run_dir)!r} (stages: {', '.join(names)})")
-    if not stage_dir_has_checkpoint(run_dir / name):
+    if not run.stage(name).has_checkpoint:
         raise EvalError(f"--checkpoint: stage {name!r} of {str(run_dir)!r} has no checkpoint "
                         f"({run_dir / name / 'checkpoints'} is missing or empty)")
     return cfg, cfg.stages[names.index(name)], run_dir / name
@@ -166,7 +165,7 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
         raise EvalError(f"--checkpoint {checkpoint}: stage {st.name!r}: {e}") from None
     if reward is not None or r_goal is not None:
         env_cfg = dataclasses.replace(env_cfg, reward=env_config_for(
-            reward or st.reward, r_goal if r_goal is not None else st.r_goal).reward)
+            reward or st.task.reward, r_goal if r_goal is not None else st.task.r_goal).reward)
     env_cfg = dataclasses.replace(env_cfg, auto_reset=False)
     try:
         params = ckpt_lib.load_params(stage_dir)
@@ -181,4 +180,4 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
     return Policy(name="greedy", variant=variant_name(net_cfg), apply=greedy, params=params, obs_keys=keys,
                   env_config=env_cfg, cache_key=("greedy", net_cfg), checkpoint=str(stage_dir), stage=st.name,
                   modalities=tuple(net_cfg.modalities), net=dataclasses.asdict(net_cfg), run_name=cfg.name,
-                  train_scenario=st.scenario)
+                  train_scenario=st.task.scenario)

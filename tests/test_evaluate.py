@@ -140,7 +140,7 @@ def test_errors_come_before_any_compile(tmp_path, capsys, straight):
         E.checkpoint_policy(tmp_path / "empty")
     run = tmp_path / "run"
     run.mkdir()
-    (run / "config.yaml").write_text(yaml.safe_dump({"stages": [{"name": "s1", "scenario": "flat_open"}]}))
+    (run / "config.yaml").write_text(yaml.safe_dump({"stages": [{"name": "s1", "task": {"scenario": "flat_open"}}]}))
     with pytest.raises(E.EvalError, match="no stage .* has a checkpoint"):
         E.checkpoint_policy(run)
     with pytest.raises(E.EvalError, match="unknown protocol"):
@@ -165,7 +165,7 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
     run = tmp_path / "run"
     (run / "s1").mkdir(parents=True)
     (run / "config.yaml").write_text(yaml.safe_dump({"net_preset": "cpu", "stages": [
-        {"name": "s1", "scenario": "flat_open", "modalities": ["pose"], "reward": "R1", "r_goal": 500.0}]}))
+        {"name": "s1", "task": {"scenario": "flat_open", "modalities": ["pose"], "reward": "R1", "r_goal": 500.0}}]}))
     cfg = get_preset("cpu", modalities=("pose",))
     params = init_params(cfg, jax.random.PRNGKey(0))
     ck = StageCheckpointer(run / "s1")

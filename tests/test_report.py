@@ -14,6 +14,7 @@ from terranav_jax import metrics as M
 from terranav_jax.report import FIGURES, build_report
 from terranav_jax.report import tables as T
 from terranav_jax.report.__main__ import main as report_main
+from terranav_jax.train.config import nest_stage
 
 EPISODE_FIELDS = ["iteration", "env_steps", "env", "success", "collision", "overturn", "timeout", "out_of_bounds",
                   "blowup", "episode_return", "episode_length", "travelled"]
@@ -56,15 +57,15 @@ def fake_runs(tmp_path_factory):
              freeze=["pose", "image", "point"], load={"pose": "stage1_pose"}),
     ]
     cur.mkdir()
-    (cur / "config.yaml").write_text(yaml.safe_dump({"name": "curriculum", "stages": stages}))
+    (cur / "config.yaml").write_text(yaml.safe_dump({"name": "curriculum", "stages": [nest_stage(s) for s in stages]}))
     for i, st in enumerate(stages):
         _write_stage(cur / st["name"], _curve(700, -450, 1300, 250, i))
     (cur / "stage1_pose" / "eval_final.json").write_text(json.dumps({"summary": {"success_rate": 0.97,
                                                                                  "episodes": 100}}))
     other = root / "encoder-20260101-000000"
     other.mkdir()
-    (other / "config.yaml").write_text(yaml.safe_dump({"name": "encoder", "stages": [
-        dict(name="image", scenario="flat_obstacle", modalities=["pose", "image"], net={"image_encoder": "vgg16"})]}))
+    (other / "config.yaml").write_text(yaml.safe_dump({"name": "encoder", "stages": [nest_stage(
+        dict(name="image", scenario="flat_obstacle", modalities=["pose", "image"], net={"image_encoder": "vgg16"}))]}))
     _write_stage(other / "image", _curve(650, -500, 600, 200, 7))
     return cur, other
 
@@ -157,11 +158,14 @@ def test_paper_tables_are_complete():
 def _fake_run(root, name, stages, checkpoint=True):
     d = root / f"{name}-20260101-000000"
     d.mkdir()
-    (d / "config.yaml").write_text(yaml.safe_dump({"name": name, "stages": stages}))
+    (d / "config.yaml").write_text(yaml.safe_dump({"name": name, "stages": [nest_stage(s) for s in stages]}))
     for i, st in enumerate(stages):
         _write_stage(d / st["name"], _curve(200, -400, 900, 80, i))
         if checkpoint:
-            (d / st["name"] / "checkpoints" / "10").mkdir(parents=True)
+            ck = d / st["name"] / "checkpoints" / "10"  # a complete checkpoint folder as orbax leaves it
+            for item in ("params", "state", "meta"):
+                (ck / item).mkdir(parents=True)
+            (ck / "_CHECKPOINT_METADATA").write_text("{}")
     return d
 
 

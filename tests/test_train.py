@@ -15,6 +15,7 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import yaml
 import optax
 import pytest
 
@@ -22,7 +23,8 @@ from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config
 from terranav_jax.train.resolve import net_config
 from terranav_jax.train.dqn import make_train
-from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy, summarize
+from terranav_jax.metrics import episode_metrics
+from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy
 from terranav_jax.compilation_cache import enable_compilation_cache
 from terranav_jax.train.keys import stage_key
 from terranav_jax.train.run import StopFlag, initial_params, run_stage
@@ -181,7 +183,7 @@ def test_feature_path_q_values_equal_the_raw_path(frozen_pose):
     encode = lambda x: net.apply({"params": full}, "pose", x, method=type(net).encode)  # noqa: E731
     feat_batch = {**batch, "obs": {"pose": encode(raw["obs"]["pose"])}, "next_obs": {"pose": encode(raw["next_obs"]["pose"])}}
     target = {**full, "policy": jax.tree.map(lambda x: x * 0.9, full["policy"])}  # frozen pose: shared
-    loss_raw, _ = make_train(dataclasses.replace(trainer_b.stage, freeze=()),
+    loss_raw, _ = make_train(dataclasses.replace(trainer_b.stage, transfer=dataclasses.replace(trainer_b.stage.transfer, freeze=())),
                              trainer_b.net_cfg, env=trainer_b.env).loss_fn(full, target, {}, batch)
     loss_feat, _ = trainer_b.loss_fn({"policy": full["policy"]}, {"policy": target["policy"]},
                                      {"pose": full["pose"]}, feat_batch)
@@ -237,8 +239,10 @@ def test_greedy_evaluation_records(tiny):
     assert recs["finished"].all() and (recs["episode_length"] <= 12).all()
     ends = sum(recs[k].astype(int) for k in ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup"))
     np.testing.assert_array_equal(ends, 1)  # exactly one cause per episode
-    s = summarize(recs)
+    s = episode_metrics(recs)  # the one summary (the evaluate CLI's JSON keys)
     assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
+    np.testing.assert_allclose(s["avg_travelled_m"], recs["travelled"].mean(), rtol=1e-6)
+    np.testing.assert_allclose(s["strike_rate"], recs["strike"].mean())
 
 
 def stuck_steps(distances, window, progress):
@@ -322,15 +326,15 @@ def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
     val = [r for r in rows if r["split"] == "val"]
     assert [int(r["iteration"]) for r in val] == [CHUNK, 2 * CHUNK, 3 * CHUNK]  # the last: after the loop
     assert [r["split"] for r in rows].count("test") == 1
-    score = lambda r: (float(r["success_rate"]), float(r["episode_return_mean"]))  # noqa: E731
+    score = lambda r: (float(r["success_rate"]), float(r["avg_episode_reward"]))  # noqa: E731
     top = max(score(r) for r in val)
     first_top = next(int(r["iteration"]) for r in val if score(r) == top)
     assert result["selected"]["iteration"] == first_top == BestParams(stage_dir).info["iteration"]
     # the stage's result holds the selected parameters, and they score the best on validation
     final = ckpt_lib.load_params(stage_dir)
     assert leaves_equal(final, BestParams(stage_dir).restore(final))
-    again = summarize(evaluate_policy(trainer.env, trainer.net, final, validation_key(cfg, 0), 3))
-    np.testing.assert_allclose((again["success_rate"], again["episode_return_mean"]), top, rtol=1e-5)
+    again = episode_metrics(evaluate_policy(trainer.env, trainer.net, final, validation_key(cfg, 0), 3))
+    np.testing.assert_allclose((again["success_rate"], again["avg_episode_reward"]), top, rtol=1e-5)
 
 
 def test_should_validate_follows_the_screen():
@@ -338,7 +342,7 @@ def test_should_validate_follows_the_screen():
 
     from terranav_jax.train.selection import should_validate
 
-    stage = SimpleNamespace(screen_margin=0.15)
+    stage = SimpleNamespace(selection=SimpleNamespace(screen_margin=0.15))
     best = SimpleNamespace(info={"success_rate": 0.8})
     assert should_validate(stage, best, None)  # no screening: always
     assert should_validate(stage, SimpleNamespace(info=None), {"success_rate": 0.0})  # nothing kept yet
@@ -396,7 +400,7 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert subs[0]["selected"] == single["selected"] and subs[0]["eval"] == single["eval"]
     assert logs[0] != logs[1]  # restart 1 trained with another key
     # the kept restart: the better validation score (success, then return; the first on a tie)
-    score = [(s["selected"]["success_rate"], s["selected"]["episode_return_mean"]) for s in subs]
+    score = [(s["selected"]["success_rate"], s["selected"]["avg_episode_reward"]) for s in subs]
     best = 0 if score[0] >= score[1] else 1
     assert result["restart"] == best
     assert [r["selected"] for r in result["restarts"]] == [s["selected"] for s in subs]
@@ -411,9 +415,9 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     # restart re-evaluated on its own checkpoint repeats its numbers
     from terranav_jax.train.keys import eval_key
 
-    again = summarize(evaluate_policy(trainer.env, trainer.net, ckpt_lib.load_params(run_dir / "a"), eval_key(cfg, 0), 3))
+    again = episode_metrics(evaluate_policy(trainer.env, trainer.net, ckpt_lib.load_params(run_dir / "a"), eval_key(cfg, 0), 3))
     np.testing.assert_allclose(again["success_rate"], subs[best]["eval"]["success_rate"])
-    np.testing.assert_allclose(again["episode_return_mean"], subs[best]["eval"]["episode_return_mean"], rtol=1e-5)
+    np.testing.assert_allclose(again["avg_episode_reward"], subs[best]["eval"]["avg_episode_reward"], rtol=1e-5)
     # resume: finished restarts are not rerun; the choice and the copy are made again
     (run_dir / "a" / "done.json").unlink()
     stamps = [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
@@ -435,7 +439,7 @@ def test_bad_key_is_named(tmp_path):
 def test_loaded_encoder_needs_its_sensor_settings():
     """Stage 4 loads stage 3's point encoder: both must see the same point cloud."""
     cur = CONFIG_DIR / "curriculum.yaml"
-    with pytest.raises(ConfigError, match=r"stage4_full\)\.load\.point: stage 'stage3_point' trained its 'point' "
+    with pytest.raises(ConfigError, match=r"stage4_full\)\.transfer\.load\.point: stage 'stage3_point' trained its 'point' "
                                           r"encoder on other sensors\.points settings \(frame: 'heading' there"):
         load_config(cur, ["stages.2.sensors.points.frame=heading"], check_sources=False)
     both = load_config(cur, ["stages.2.sensors.points.frame=heading", "stages.3.sensors.points.frame=heading"],
@@ -454,7 +458,7 @@ def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
     assert net_config(load_config(STAGE1), load_config(STAGE1).stages[0]).num_actions == 21
     with pytest.raises(ConfigError, match=r"lattice_reading: must be one of"):
         load_config(STAGE1, ["lattice_reading=backwards"])
-    with pytest.raises(ConfigError, match=r"stage2_image\)\.load\.policy: stage 'stage1_pose' has other actions"):
+    with pytest.raises(ConfigError, match=r"stage2_image\)\.transfer\.load\.policy: stage 'stage1_pose' has other actions"):
         load_config(CONFIG_DIR / "curriculum.yaml", ["stages.1.lattice_reading=fastest_first"], check_sources=False)
     with pytest.raises(ConfigError, match=r"net\.num_actions: the action set decides it"):
         load_config(STAGE1, ["net.num_actions=5"])
@@ -487,11 +491,11 @@ def test_bad_value_is_named():
     with pytest.raises(ConfigError, match=r"restarts: must be >= 1"):
         load_config(STAGE1, ["restarts=0"])
     with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
-        load_config(STAGE1, ["restarts=2"])
+        load_config(STAGE1, ["restarts=2", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: .*need select_best"):
-        load_config(STAGE1, ["screen_episodes=20"])
+        load_config(STAGE1, ["screen_episodes=20", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: a screen must be smaller than a validation"):
-        load_config(STAGE1, ["select_best=true", "eval_every=500", "screen_episodes=100"])
+        load_config(STAGE1, ["select_best=true", "eval_every=50", "screen_episodes=100"])
     with pytest.raises(ConfigError, match=r"screen_margin: must be in \[0, 1\]"):
         load_config(STAGE1, ["screen_margin=2"])
 
@@ -500,7 +504,7 @@ def test_linear_lr_schedule_falls_to_lr_end():
     from terranav_jax.train.dqn import learning_rate
 
     stage = load_config(STAGE1, ["lr_schedule=linear", "lr=1e-3", "lr_end=1e-4", "iterations=1000",
-                                 "updates_per_iteration=2", "chunk_iterations=250"]).stages[0]
+                                 "updates_per_iteration=2"]).stages[0]
     schedule = learning_rate(stage, start_rows=200)  # 800 update rounds x 2 gradient steps
     np.testing.assert_allclose([schedule(0), schedule(800), schedule(1600), schedule(5000)],
                                [1e-3, 5.5e-4, 1e-4, 1e-4], rtol=1e-5)
@@ -538,15 +542,60 @@ def test_cli_reports_config_errors_before_compiling(monkeypatch, capsys):
     assert "gamma" in capsys.readouterr().err
     assert cli.main(["--config", "does/not/exist.yaml"]) == 2
     assert "does/not/exist.yaml" in capsys.readouterr().err
-    assert cli.main(["--config", str(STAGE1), "--dry-run", "iterations=500", "chunk_iterations=250"]) == 0
+    assert cli.main(["--config", str(STAGE1), "--dry-run", "iterations=500"]) == 0
     assert "iterations: 500" in capsys.readouterr().out
+
+
+def test_sections_compose_by_base_and_overrides_take_the_shorthand(tmp_path):
+    """`base: FILE` under a run and `base: FILE#STAGE` / `#STAGE` under a stage put another config
+    under this one, a section key at a time; `batch_size=64` is `learner.batch_size=64`; a section
+    key written flat in a file is refused, naming its section; a base cycle is named."""
+    (tmp_path / "parent.yaml").write_text(yaml.safe_dump({
+        "seed": 7, "defaults": {"learner": {"batch_size": 64, "gamma": 0.95}},
+        "stages": [{"name": "p1", "task": {"scenario": "flat_obstacle", "reward": "R2"},
+                    "collection": {"iterations": 500, "chunk_iterations": 250, "checkpoint_every": 250}}]}))
+    (tmp_path / "child.yaml").write_text(yaml.safe_dump({
+        "base": "parent.yaml", "name": "child",
+        "stages": [{"name": "c1", "base": "parent.yaml#p1", "learner": {"gamma": 0.5}},
+                   {"name": "c2", "base": "#c1", "task": {"reward": "R1"}}]}))
+    cfg = load_config(tmp_path / "child.yaml", check_sources=False)
+    c1, c2 = cfg.stages
+    assert cfg.seed == 7 and cfg.name == "child"
+    assert (c1.task.scenario, c1.task.reward, c1.collection.iterations) == ("flat_obstacle", "R2", 500)
+    assert (c1.learner.batch_size, c1.learner.gamma) == (64, 0.5)  # the parent's defaults, then c1's own key
+    assert (c2.task.scenario, c2.task.reward, c2.learner.gamma) == ("flat_obstacle", "R1", 0.5)
+    short = load_config(tmp_path / "child.yaml", ["batch_size=16", "stages.c2.learner.gamma=0.25"], check_sources=False)
+    assert [s.learner.batch_size for s in short.stages] == [16, 16] and short.stages[1].learner.gamma == 0.25
+    assert short.stages[0].learner.gamma == 0.5
+    (tmp_path / "flat.yaml").write_text(yaml.safe_dump({"stages": [{"name": "a", "batch_size": 64}]}))
+    with pytest.raises(ConfigError, match=r"stages\[0\]\.batch_size: a learner key: write it as learner:"):
+        load_config(tmp_path / "flat.yaml", check_sources=False)
+    (tmp_path / "loop.yaml").write_text(yaml.safe_dump({"base": "loop.yaml"}))
+    with pytest.raises(ConfigError, match=r"base: .*loop.yaml.* is its own base"):
+        load_config(tmp_path / "loop.yaml", check_sources=False)
+    (tmp_path / "missing.yaml").write_text(yaml.safe_dump({"stages": [{"name": "a", "base": "parent.yaml#nope"}]}))
+    with pytest.raises(ConfigError, match=r"stages\[0\]\.base: no stage 'nope' in parent.yaml"):
+        load_config(tmp_path / "missing.yaml", check_sources=False)
+
+
+def test_stage_files_are_the_curriculums_stages():
+    """configs/stage*.yaml take their stage from the curriculum by `base:` (only the sources of
+    `transfer.load` differ), so running a stage alone trains it with the curriculum's settings."""
+    from terranav_jax.train.config import flat_stage, to_dict
+
+    cur = {s["name"]: flat_stage(s) for s in to_dict(load_config(CONFIG_DIR / "curriculum.yaml",
+                                                                 check_sources=False))["stages"]}
+    for name in cur:
+        (alone,) = to_dict(load_config(CONFIG_DIR / f"{name}.yaml", check_sources=False))["stages"]
+        alone = flat_stage(alone)
+        assert {k for k in cur[name] if cur[name][k] != alone[k]} <= {"load"}, name
 
 
 def test_shipped_pose_config_validates():
     cfg = load_config(STAGE1, check_sources=False)
     (st,) = cfg.stages
-    assert (st.scenario, st.reward, st.r_goal, st.modalities, st.batch_size) == ("flat_open", "R1", 500.0, ("pose",), 1024)
-    assert cfg.net_preset == "cpu" and st.load == {} and st.freeze == ()
+    assert (st.task.scenario, st.task.reward, st.task.r_goal, st.task.modalities, st.learner.batch_size) == ("flat_open", "R1", 500.0, ("pose",), 1024)
+    assert cfg.net_preset == "cpu" and st.transfer.load == {} and st.transfer.freeze == ()
 
 
 def test_shipped_sensor_configs_validate():
@@ -558,13 +607,13 @@ def test_shipped_sensor_configs_validate():
         load_config(CONFIG_DIR / f"{name}.yaml", check_sources=False)
     cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False)
     assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
-    assert [s.scenario for s in cfg.stages] == ["flat_open", "flat_obstacle", "rugged_open", "rugged_obstacle"]
-    assert [s.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
-    assert [s.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
-    assert cfg.stages[3].load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
+    assert [s.task.scenario for s in cfg.stages] == ["flat_open", "flat_obstacle", "rugged_open", "rugged_obstacle"]
+    assert [s.task.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
+    assert [s.transfer.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
+    assert cfg.stages[3].transfer.load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
                                   "policy": "stage2_image"}  # policy: the curriculum's warm start
-    assert [s.load.get("policy") for s in cfg.stages] == [None, "stage1_pose", "stage1_pose", "stage2_image"]
-    assert [s.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
+    assert [s.transfer.load.get("policy") for s in cfg.stages] == [None, "stage1_pose", "stage1_pose", "stage2_image"]
+    assert [s.learner.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
     # the sensors are sized for the network (cpu preset: 50 x 50 depth, 64 points)
     from terranav_jax.train.dqn import stage_env_config
 
@@ -577,7 +626,7 @@ def test_shipped_sensor_configs_validate():
     with pytest.raises(ConfigError, match=r"sensors\.points: PointConfig\.box_forward must be in"):
         load_config(CONFIG_DIR / "stage3_point.yaml", ["sensors.points.box_forward=4"], check_sources=False)
     non = load_config(CONFIG_DIR / "nonseparated.yaml", check_sources=False)
-    assert non.stages[0].freeze == () and non.stages[0].load == {} and non.stages[0].scenario == "rugged_obstacle"
+    assert non.stages[0].transfer.freeze == () and non.stages[0].transfer.load == {} and non.stages[0].task.scenario == "rugged_obstacle"
 
 
 def test_ctrl_c_requests_a_clean_stop_then_aborts():
@@ -621,17 +670,17 @@ def test_baseline_configs_validate():
         (st,) = cfg.stages
         net = net_config(cfg, st)
         assert variant_name(net) == variant, name
-        assert (st.scenario, st.reward, st.r_goal, cfg.net_preset) == (scenario, reward, 1000.0, "cpu"), name
-        assert "pose" in st.freeze and "pose" in st.load, name  # the shared frozen stage-1 pose module
-        assert st.num_envs == 32 and st.batch_size == 32, name
-        assert (750 if name == "resnet50" else 1500) <= st.iterations <= 3000, name  # cut: ResNet50 is slow
+        assert (st.task.scenario, st.task.reward, st.task.r_goal, cfg.net_preset) == (scenario, reward, 1000.0, "cpu"), name
+        assert "pose" in st.transfer.freeze and "pose" in st.transfer.load, name  # the shared frozen stage-1 pose module
+        assert st.collection.num_envs == 32 and st.learner.batch_size == 32, name
+        assert (750 if name == "resnet50" else 1500) <= st.collection.iterations <= 3000, name  # cut: ResNet50 is slow
         # the report finds each run by its name (Table VI / VII rows)
         table_runs = T.TABLE_VI_RUNS if scenario == "flat_obstacle" else T.TABLE_VII_RUNS
         assert table_runs[variant] == cfg.name, name
         sens = stage_env_config(st).sensors
         assert set(sens.modalities) == {config_sensor for m, config_sensor in
                                         (("image", "depth"), ("point", "points"), ("laser", "laser"),
-                                         ("rgb", "rgb")) if m in st.modalities}, name
+                                         ("rgb", "rgb")) if m in st.task.modalities}, name
         if sens.laser is not None:
             assert sens.laser.n_beams == net.num_beams == 10
         if sens.rgb is not None:

@@ -1,47 +1,11 @@
-# Baseline ResNet50 image encoder (first layer = DifeNet's).
-# Table VI / Fig. 7 (flat_obstacle, R2 = r_dis + r_target + r_obs + r_col, r_goal 1000).
-# Fairness: every Table VI network is trained exactly like the curriculum's stage 2 (its
-# pose module loaded from the SAME stage-1 run and frozen, the same scene, reward, learner
-# settings and budget); only the image encoder (or the LSTM) differs. That is the paper's
-# setting ("the first layer of these three classical networks is standardised to match the
-# first layer of our network", IV-D): the comparison isolates the depth-image module.
-# The pose source defaults to the curriculum's stage 1; point it elsewhere with
-#   load.pose=runs/<run>/stage1_pose
-# No policy warm start here: the curriculum (configs/curriculum.yaml) now also loads each stage's
-# `policy` from the stage before, but a no-LSTM network (difenet_no_lstm, laser_only, rgb_only)
-# cannot take an LSTM policy, so for equal footing no baseline loads one; every baseline's
-# policy trains from scratch. (Hence the report's DifeNet row is baseline_difenet, not the
-# curriculum's warm-started stage 2.)
-# Budgets are REDUCED against the paper (cpu net preset, 32 envs, a few thousand iterations
-# on 2 CPU cores); the paper trains to convergence on a GPU with the Table I sizes.
-# ResNet50 is the slow one: measured 1.67 s per iteration (32 envs, 2 updates of batch 32;
-# 25 iterations in 41.8 s after the compile, i.e. ~420 s per 250-iteration chunk, nice'd on this
-# 2-core machine beside a running curriculum; roughly half that on an idle machine), against
-# ~115 s per chunk for DifeNet (the curriculum's stage 2). Its budget is therefore cut to 750
-# iterations (3 chunks, ~10 min idle / ~20 min shared, plus a ~5 min compile), so it sees fewer
-# episodes than the other Table VI rows (the report says when the 0-600 span is incomplete).
-# For the same budget as the others: iterations=2000 (~1 h idle).
+# Baseline ResNet50 image encoder (first layer = DifeNet's); Table VI (base/table_vi.yaml).
+# ResNet50 costs ~2x DifeNet's time per chunk on this 2-core machine, so its budget is cut to
+# 750 iterations: it sees fewer episodes than the other Table VI rows (the report says when the
+# 0-600 span is incomplete). The same budget as the others: collection.iterations=2000.
 #   python -m terranav_jax.train --config configs/baselines/resnet50.yaml
+base: base/table_vi.yaml
 name: baseline_resnet50
-seed: 0
-net_preset: cpu
 stages:
   - name: baseline_resnet50
-    scenario: flat_obstacle
-    modalities: [pose, image]
-    reward: R2
-    r_goal: 1000
     net: {image_encoder: resnet50}
-    load: {pose: runs/curriculum-latest/stage1_pose}
-    freeze: [pose]
-    num_envs: 32
-    iterations: 750             # see the header: ResNet50's per-chunk cost
-    chunk_iterations: 250
-    batch_size: 32              # Table III: 32 with the image and point modalities
-    updates_per_iteration: 2
-    learning_starts: 5000
-    target_period: 50
-    reward_scale: 0.1
-    buffer_size: 50000          # ~5 kB per transition (50 x 50 float16 depth): 0.25 GB
-    eval_episodes: 100
-    checkpoint_every: 500
+    collection: {iterations: 750}

@@ -5,8 +5,8 @@ holds `config.yaml` and, per stage, `episodes.csv` (one row per finished trainin
 iteration, env_steps, env, success, ..., episode_return, episode_length, travelled),
 `iterations.csv` (one row per iteration; `wall_s` filled at chunk ends), `eval_final.json`
 and `done.json`. Only `config.yaml` and `episodes.csv` are required; the rest is used when
-present. The config is read as plain YAML (stage `name`, `scenario`, `modalities`, `net`,
-`freeze`, `load`; run-level `net`), so a run of an older trainer still reads.
+present. The folder is read through the trainer's own run-folder API (`train.rundir.open_run`),
+so a config key that this version does not know is reported by name.
 
 An evaluation is a JSON file written by `python -m terranav_jax.evaluate --json` (with its
 `.npz` sidecar for trajectories and worlds).
@@ -14,16 +14,16 @@ An evaluation is a JSON file written by `python -m terranav_jax.evaluate --json`
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from terranav_jax.policies import variant_of  # noqa: F401  (re-exported: the report's name for it)
+from terranav_jax.train.resolve import net_config
+from terranav_jax.train.rundir import open_run
 
 
 @dataclasses.dataclass
@@ -63,13 +63,6 @@ class Run:
         return self.stages[-1] if self.stages else None
 
 
-def _read_csv(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def _floats(rows, key, default=np.nan) -> np.ndarray:
     out = []
     for r in rows:
@@ -82,42 +75,29 @@ def _floats(rows, key, default=np.nan) -> np.ndarray:
 
 
 def read_run(path, label: str | None = None) -> Run:
-    path = Path(path)
-    cfg_path = path / "config.yaml"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{path}: not a training run folder (no config.yaml)")
-    cfg = yaml.safe_load(cfg_path.read_text()) or {}
-    run_net = cfg.get("net") or {}
-    defaults = cfg.get("defaults") or {}
-    run = Run(label=label or path.name, dir=path, name=str(cfg.get("name", path.name)), stages=[],
-              explicit_label=label is not None)
-    for i, raw in enumerate(cfg.get("stages") or [{}]):
-        st = {**defaults, **(raw or {})}
-        name = str(st.get("name", f"stage{i + 1}"))
-        net = {**run_net, **(st.get("net") or {})}
-        mods = st.get("modalities", ["pose"])
-        mods = (mods,) if isinstance(mods, str) else tuple(mods)
-        sdir = path / name
-        episodes = _read_csv(sdir / "episodes.csv")
-        iters = _read_csv(sdir / "iterations.csv")
+    folder = open_run(path)  # the trainer's own reader: the same defaults, types and names
+    cfg, path = folder.config, folder.dir
+    run = Run(label=label or path.name, dir=path, name=cfg.name, stages=[], explicit_label=label is not None)
+    for st in cfg.stages:
+        net = net_config(cfg, st)
+        mods = tuple(st.task.modalities)
+        sf = folder.stage(st)
+        episodes, iters = sf.rows("episodes.csv"), sf.rows("iterations.csv")
         wall = _floats(iters, "wall_s")
         it = _floats(iters, "iteration")
         ok = np.isfinite(wall) & np.isfinite(it)
-        done = _load_json(sdir / "done.json")
-        ev = _load_json(sdir / "eval_final.json")
+        done, ev = sf.result(), sf.final_evaluation()
         wall_s = done.get("wall_s") if done else None
         if wall_s is None and ok.any():
             wall_s = float(wall[ok][-1])
-        ck = sdir / "checkpoints"
         run.stages.append(Stage(
-            run=run, name=name, scenario=str(st.get("scenario", "flat_open")), modalities=mods,
-            variant=variant_of(mods, net.get("image_encoder", "difenet"), bool(net.get("use_lstm", True))),
-            freeze=tuple(st.get("freeze") or ()), load=dict(st.get("load") or {}), dir=sdir,
+            run=run, name=st.name, scenario=st.task.scenario, modalities=mods,
+            variant=variant_of(mods, net.image_encoder, net.use_lstm), freeze=tuple(st.transfer.freeze),
+            load=dict(st.transfer.load), dir=sf.dir,
             returns=_floats(episodes, "episode_return"), episode_iterations=_floats(episodes, "iteration", 0.0),
             log_iterations=it[ok], log_wall_s=wall[ok], wall_s=wall_s,
             eval_final=(ev or {}).get("summary") if ev else (done or {}).get("eval"),
-            has_checkpoint=ck.is_dir() and any(p.name.isdigit() for p in ck.iterdir()),
-            selected=(done or {}).get("selected")))
+            has_checkpoint=sf.has_checkpoint, selected=(done or {}).get("selected")))
     return run
 
 

@@ -8,11 +8,11 @@ evaluation the `evaluate` CLI reuses.
 """
 
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, load_config
-from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
+from terranav_jax.train.evaluate import evaluate_policy, evaluator
 from terranav_jax.train.resolve import net_config
 
 __all__ = ["ConfigError", "RunConfig", "StageConfig", "load_config", "net_config", "evaluate_policy",
-           "evaluator", "summarize", "make_train", "Trainer", "TrainState"]
+           "evaluator", "make_train", "Trainer", "TrainState"]
 
 
 def __getattr__(name):  # lazy: importing the config does not import the env and the nets

@@ -174,6 +174,19 @@ def save_params_only(stage_dir, step: int, params, meta: dict) -> None:
         mngr.wait_until_finished()
 
 
+def save_tree(path, tree) -> None:
+    """One pytree of arrays as a plain orbax checkpoint at `path` (which must not exist yet)."""
+    with ocp.StandardCheckpointer() as saver:
+        saver.save(Path(path).resolve(), jax.device_get(tree))
+
+
+def restore_tree(path, like):
+    """The pytree `save_tree` wrote at `path`, in the structure, shapes and dtypes of `like`."""
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
+    with ocp.StandardCheckpointer() as loader:
+        return loader.restore(Path(path).resolve(), abstract)
+
+
 def read_meta(stage_dir, step: int) -> dict:
     """The JSON meta item of one checkpoint (a small read: no arrays)."""
     directory = Path(stage_dir).resolve() / "checkpoints"

@@ -1,30 +1,48 @@
 """Training configuration: YAML files in `configs/`, `key=value` overrides, validation.
 
-Schema (every key is optional; defaults below):
+A run config (every key optional; the defaults are the dataclasses below):
 
+    base: other.yaml            # optional: that file's config under this one (resolve_bases)
     name: curriculum            # run name: output goes to <out_dir>/<name>-<timestamp>/
     seed: 0
     out_dir: runs
     net_preset: cpu             # `paper` or `cpu` (terranav_jax.nets.PRESETS)
     net: {}                     # NetConfig overrides for every stage (e.g. lstm_hidden: 64)
     tensorboard: true
-    defaults: {...}             # stage keys shared by every stage (a stage's own keys win)
-    stages:                     # run in order; each is a StageConfig (fields below)
+    defaults: {...}             # stage settings shared by every stage (a stage's own win)
+    stages:                     # run in order; each a StageConfig, in sections:
       - name: stage1_pose
-        scenario: flat_open
-        ...
+        base: FILE#STAGE        # optional: that stage (with its file's defaults) under this one
+        task: {scenario: flat_open, modalities: [pose], reward: R1, ...}      # TaskConfig
+        transfer: {load: {...}, freeze: [...]}                                # TransferConfig
+        collection: {num_envs: 256, iterations: 400, ...}                     # CollectionConfig
+        learner: {batch_size: 1024, lr: 0.001, gamma: 0.9, ...}               # LearnerConfig
+        replay: {buffer_size: 200000, buffer_dtype: float16}                  # ReplayConfig
+        selection: {eval_episodes: 100, eval_every: 50, select_best: true}    # SelectionConfig
+        sensors: {...}          # sensor overrides (train/resolve.py)
+        net: {...}              # NetConfig overrides for this stage
+
+A section merges one key at a time (over `defaults`, or over a `base:` stage); `name`,
+`sensors` and `net` are replaced whole. Each section checks its own values (`check`);
+`validate.validate` checks what spans sections and stages.
 
 Command-line overrides `key=value` (value parsed as YAML):
   * a top-level key: `seed=3`, `name=test`, `net.lstm_hidden=64`;
-  * a stage key without prefix sets it in EVERY stage: `iterations=1000 num_envs=16`;
-  * one stage: `stages.0.batch_size=64` or `stages.stage2_image.batch_size=64`;
-  * nested keys: `stages.1.load.pose=runs/x/stage1_pose`, `scenario_overrides.max_steps=200`.
+  * a stage key without a stage sets it in EVERY stage: `learner.batch_size=64`, or the
+    shorthand `batch_size=64` (a key alone names its one section: keys are unique);
+  * one stage: `stages.0.learner.batch_size=64`, `stages.stage2_image.batch_size=64`;
+  * nested keys: `stages.1.transfer.load.pose=runs/x/stage1_pose`, `scenario_overrides.max_steps=200`.
 
-`load` maps a module ('pose', 'image', 'point', 'policy') to a source: the name of an
+`transfer.load` maps a module ('pose', 'image', 'point', 'policy') to a source: the name of an
 EARLIER stage of the same config (its final parameters in this run), or a path to a stage
 directory of an earlier run (`runs/<run>/<stage>`; relative paths are relative to the
 current directory). Everything is checked before anything is compiled, and every error
 names the key.
+
+Why no config library: the dataclasses are the schema (typed, frozen, hashable for jit),
+and the hand code left is ~60 lines of type coercion whose errors name the key in one line;
+OmegaConf's structured configs would replace that coercion but not the section merge, the
+shorthand or the one-line messages, and they bring their own multi-line errors.
 """
 
 from __future__ import annotations
@@ -32,114 +50,16 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
-import re
 import typing
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-CONFIG_DIR = REPO_ROOT / "configs"
-DEFAULT_CONFIG = CONFIG_DIR / "curriculum.yaml"
-NET_MODULES = ("pose", "image", "point", "laser", "rgb", "policy")
-TRAIN_MODALITIES = ("pose", "image", "point", "laser", "rgb")  # laser / rgb: the Table VII baselines
-
-
-NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")  # run and stage names: folder names, never '.' or '..'
-
-
-class ConfigError(ValueError):
-    """A training config or override is invalid; the message names the key."""
-
-
-@dataclasses.dataclass(frozen=True)
-class StageConfig:
-    """One training stage (one row of Table II). Defaults are the pose stage's."""
-
-    name: str = "stage"
-    # task: scene, reward (Table II), what the network sees
-    scenario: str = "flat_open"  # a shipped scenario name or a YAML path
-    scenario_overrides: dict = dataclasses.field(default_factory=dict)  # {dotted.key: value}
-    modalities: tuple[str, ...] = ("pose",)
-    reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
-    r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
-    r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
-    wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
-    lattice_reading: str = "simultaneous"  # Algorithm 1 as written, or "fastest_first" (actions.py)
-    sensors: dict = dataclasses.field(default_factory=dict)  # sensor config overrides
-    net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
-    # modal separation
-    load: dict = dataclasses.field(default_factory=dict)  # module -> earlier stage name or stage dir
-    freeze: tuple[str, ...] = ()  # modules whose parameters do not train
-    # collection
-    num_envs: int = 32
-    resets_per_step: int = 0  # VecEnv reset slots per step; 0 = its default (num_envs / 8)
-    iterations: int = 1500  # vectorised env steps (each is num_envs env steps)
-    chunk_iterations: int = 250  # iterations per jitted call (host logs/checkpoints between)
-    # learner (Table III)
-    batch_size: int = 1024  # 1024 pose stage, 32 image/point stages
-    updates_per_iteration: int = 1  # gradient steps per update round
-    update_every: int = 1  # iterations between update rounds
-    learning_starts: int = 2000  # env steps stored before the first update
-    buffer_size: int = 200_000  # transitions
-    buffer_dtype: str = "float16"  # storage of depth / points (pose is float32)
-    lr: float = 1e-3
-    # 'constant' (Table III) or 'linear': lr falls linearly to lr_end over the stage's
-    # gradient steps (a stabiliser for the greedy policy late in a stage; our addition)
-    lr_schedule: str = "constant"
-    lr_end: float = 1e-4
-    gamma: float = 0.9
-    n_step: int = 1  # n-step returns (1 = the paper's one-step target); see replay.py
-    double_dqn: bool = True
-    huber_delta: float = 1.0
-    max_grad_norm: float = 10.0  # 0 = no clipping
-    reward_scale: float = 0.1  # rewards are multiplied by this before learning (logs are raw)
-    target_update: str = "period"  # 'period' (hard copy) or 'polyak'
-    target_period: int = 50  # gradient steps between hard copies
-    tau: float = 0.005  # Polyak rate per gradient step
-    eps_init: float = 0.6
-    eps_min: float = 0.1
-    eps_decay: float = 1e-4  # per env step, times (eps_init - eps_min)
-    # evaluation (greedy) and checkpoints
-    eval_episodes: int = 100  # at the end of the stage; 0 = none
-    eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
-    # With eval_every: the evaluations during training run on VALIDATION episodes (their own
-    # key), and select_best makes the parameters of the best one (success rate, then mean
-    # return) the stage's result: the final checkpoint (what later stages load) and the final
-    # evaluation, which runs on the separate test episodes. DQN's greedy success oscillates
-    # from chunk to chunk; this keeps the peak instead of wherever the last chunk landed.
-    select_best: bool = False
-    # Screening (our addition, for select_best): each validation evaluation first runs the
-    # greedy policy on `screen_episodes` separate SCREENING episodes (their own key), and the
-    # full validation runs only when the screen's success rate is at least the best validation
-    # success so far minus `screen_margin`. A screen costs ~screen_episodes / eval_episodes of
-    # a validation, so a finer eval_every grid (more candidates) costs about the same time.
-    # 0 = no screen: every evaluation is a full validation.
-    screen_episodes: int = 0
-    screen_margin: float = 0.15
-    checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
-    # Restarts (our addition): train the stage this many times from the same start with
-    # different training keys and keep the restart whose select_best parameters scored best
-    # on the (shared) validation episodes; 1 = one run. Needs select_best. See run.run_restarts.
-    restarts: int = 1
-    success_bar: float = 0.0  # the issue's bar for this stage, reported against the eval
-
-
-@dataclasses.dataclass(frozen=True)
-class RunConfig:
-    name: str = "curriculum"
-    seed: int = 0
-    out_dir: str = "runs"
-    net_preset: str = "cpu"
-    net: dict = dataclasses.field(default_factory=dict)
-    tensorboard: bool = True
-    stages: tuple[StageConfig, ...] = ()
-
-
-STAGE_FIELDS = {f.name: f for f in dataclasses.fields(StageConfig)}
-RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
-TOP_KEYS = set(RUN_FIELDS) | {"defaults"}
+from terranav_jax.train.schema import (CONFIG_DIR, DEFAULT_CONFIG, NAME_RE, NET_MODULES,  # noqa: F401
+                                       RUN_FIELDS, SECTION_OF, SECTIONS, STAGE_FIELDS, TOP_KEYS, TRAIN_MODALITIES,
+                                       CollectionConfig, ConfigError, LearnerConfig, ReplayConfig, RunConfig,
+                                       SelectionConfig, StageConfig, TaskConfig, TransferConfig)
 
 
 # ---------------------------------------------------------------- type checking
@@ -150,8 +70,11 @@ def _unknown(path: str, key: str, known) -> ConfigError:
 
 
 def _coerce(path: str, value, hint):
-    """Checks `value` against a field's type hint (int -> float allowed, '1e-3' -> float)."""
+    """Checks `value` against a field's type hint (int -> float allowed, '1e-3' -> float); a
+    section (a dataclass) is built from its mapping."""
     origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return _build(hint, value, path)
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{path}: expected true/false, got {type(value).__name__} {value!r}")
@@ -192,33 +115,53 @@ def _coerce(path: str, value, hint):
     raise TypeError(f"no coercion for {hint}")  # pragma: no cover
 
 
-def _build_stage(data: dict, path: str) -> StageConfig:
+def _build(cls, data, path: str):
+    """A (frozen) config dataclass from its mapping, every key type-checked."""
+    if data is None:
+        data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of stage keys, got {type(data).__name__}")
-    hints = typing.get_type_hints(StageConfig)
+        raise ConfigError(f"{path}: expected a mapping of {cls.__name__} keys, got {type(data).__name__}")
+    fields = {f.name for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
     kwargs = {}
     for key, value in data.items():
-        if key not in STAGE_FIELDS:
-            raise _unknown(f"{path}.{key}", key, STAGE_FIELDS)
+        if key not in fields:
+            if cls is StageConfig and key in SECTION_OF:
+                raise ConfigError(f"{path}.{key}: a {SECTION_OF[key]} key: write it as {SECTION_OF[key]}: "
+                                  f"{{{key}: ...}}")
+            raise _unknown(f"{path}.{key}", key, fields)
         kwargs[key] = _coerce(f"{path}.{key}", value, hints[key])
-    return StageConfig(**kwargs)
+    return cls(**kwargs)
+
+
+def merge_stage(under: dict, over: dict) -> dict:
+    """A stage mapping `over` on top of `under` (defaults, or a `base:` stage): a section's keys
+    merge one by one; every other key (name, sensors, net) is replaced whole."""
+    out = dict(under or {})
+    for key, value in (over or {}).items():
+        if key in SECTIONS and isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
 
 
 def build_config(data: dict) -> RunConfig:
-    """A config dict (YAML's shape) -> RunConfig, type-checked. Values are checked by `validate`."""
+    """A config dict (YAML's shape, `base:` already resolved) -> RunConfig, type-checked.
+    Values are checked by `validate`."""
     if not isinstance(data, dict):
         raise ConfigError(f"config: top level must be a mapping, got {type(data).__name__}")
     for key in data:
+        if key == "base":
+            raise ConfigError("base: only a config file may name a base (load_config resolves it)")
         if key not in TOP_KEYS:
-            hint = " (a stage key: put it under `defaults:` or a stage)" if key in STAGE_FIELDS else ""
+            hint = " (a stage key: put it under `defaults:` or a stage)" if key in STAGE_FIELDS or key in SECTION_OF else ""
             err = _unknown(key, key, TOP_KEYS)
             raise ConfigError(str(err) + hint)
     defaults = data.get("defaults") or {}
     if not isinstance(defaults, dict):
         raise ConfigError(f"defaults: expected a mapping, got {type(defaults).__name__}")
-    for key in defaults:
-        if key not in STAGE_FIELDS:
-            raise _unknown(f"defaults.{key}", key, STAGE_FIELDS)
+    _build(StageConfig, {k: v for k, v in defaults.items() if k != "name"}, "defaults")  # names its keys
     stages_data = data.get("stages")
     if stages_data is None:
         stages_data = [{}]
@@ -228,37 +171,60 @@ def build_config(data: dict) -> RunConfig:
     for i, st in enumerate(stages_data):
         if not isinstance(st, dict):
             raise ConfigError(f"stages[{i}]: expected a mapping, got {type(st).__name__}")
-        merged = {**defaults, **st}
-        if "name" not in merged:
-            merged["name"] = f"stage{i + 1}"
-        stages.append(_build_stage(merged, f"stages[{i}]"))
+        merged = merge_stage(defaults, st)
+        merged.setdefault("name", f"stage{i + 1}")
+        stages.append(_build(StageConfig, merged, f"stages[{i}]"))
     hints = typing.get_type_hints(RunConfig)
     kwargs = {k: _coerce(k, v, hints[k]) for k, v in data.items() if k not in ("stages", "defaults")}
     run = RunConfig(**kwargs, stages=tuple(stages))
     if run.net_preset not in ("paper", "cpu"):
         raise ConfigError(f"net_preset: unknown preset {run.net_preset!r}; choose from ['cpu', 'paper']")
     for i, st in enumerate(run.stages):
-        if not set(st.modalities) <= set(TRAIN_MODALITIES):
-            raise ConfigError(f"stages[{i}]({st.name}).modalities: must be among {list(TRAIN_MODALITIES)}, "
-                              f"got {list(st.modalities)}")
+        if not set(st.task.modalities) <= set(TRAIN_MODALITIES):
+            raise ConfigError(f"stages[{i}]({st.name}).task.modalities: must be among {list(TRAIN_MODALITIES)}, "
+                              f"got {list(st.task.modalities)}")
     from terranav_jax.train.resolve import resolve_sensors
 
     stages = tuple(dataclasses.replace(st, sensors=resolve_sensors(run, st)) for st in run.stages)
     return dataclasses.replace(run, stages=stages)
 
 
+def _plain(v):
+    if dataclasses.is_dataclass(v):
+        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    if isinstance(v, tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    return v
+
+
 def to_dict(cfg: RunConfig) -> dict:
-    """The resolved config as plain YAML-safe data (every stage fully written out)."""
+    """The resolved config as plain YAML-safe data (every stage fully written out, in sections)."""
+    return _plain(cfg)
 
-    def plain(v):
-        if isinstance(v, tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        return v
 
-    out = {f.name: plain(getattr(cfg, f.name)) for f in dataclasses.fields(RunConfig) if f.name != "stages"}
-    out["stages"] = [{f.name: plain(getattr(s, f.name)) for f in dataclasses.fields(StageConfig)} for s in cfg.stages]
+def nest_stage(flat: dict) -> dict:
+    """The shorthand undone: a stage mapping whose section keys stand alone (`batch_size: 64`)
+    in sections (`learner: {batch_size: 64}`); sections and other keys are kept."""
+    out: dict = {}
+    for key, value in flat.items():
+        if key in SECTION_OF and key not in STAGE_FIELDS:
+            out.setdefault(SECTION_OF[key], {})[key] = value
+        else:
+            out[key] = merge_stage(out, {key: value})[key] if key in SECTIONS else value
+    return out
+
+
+def flat_stage(record: dict) -> dict:
+    """A stage mapping with its sections opened out ({'learner': {'lr': ..}} -> {'lr': ..}): the
+    keys are unique across sections, so this names every stage setting by its own name."""
+    out = {}
+    for key, value in record.items():
+        if key in SECTIONS and isinstance(value, dict):
+            out.update(value)
+        else:
+            out[key] = value
     return out
 
 
@@ -299,24 +265,40 @@ def _set(d: dict, keys: list[str], value):
 
 
 def _set_stage(stage: dict, keys: list[str], value, path: str):
+    """Sets `keys` (a stage key, `section.key`, or a section key alone: the shorthand) in a
+    stage mapping; mappings on the way are copied, and `scenario_overrides` takes dotted keys."""
+    if keys[0] in SECTION_OF and keys[0] not in STAGE_FIELDS:
+        keys = [SECTION_OF[keys[0]]] + keys
     if keys[0] not in STAGE_FIELDS:
-        raise _unknown(path, keys[0], STAGE_FIELDS)
-    if len(keys) > 1:
-        if typing.get_type_hints(StageConfig)[keys[0]] is not dict:
-            raise ConfigError(f"{path}: {keys[0]!r} is not a mapping")
-        sub = stage.get(keys[0])
-        stage[keys[0]] = dict(sub) if isinstance(sub, dict) else {}
-        # scenario_overrides takes dotted keys as they are
-        if keys[0] == "scenario_overrides":
-            stage[keys[0]][".".join(keys[1:])] = value
-            return
-        _set(stage[keys[0]], keys[1:], value)
-    else:
+        raise _unknown(path, keys[0], set(STAGE_FIELDS) | set(SECTION_OF))
+    if len(keys) == 1:
         stage[keys[0]] = value
+        return
+    cls, target = StageConfig, stage
+    if keys[0] in SECTIONS:
+        cls = SECTIONS[keys[0]]
+        target = dict(stage.get(keys[0]) or {})
+        stage[keys[0]] = target
+        fields = {f.name for f in dataclasses.fields(cls)}
+        if keys[1] not in fields:
+            raise _unknown(path, keys[1], fields)
+        keys = keys[1:]
+        if len(keys) == 1:
+            target[keys[0]] = value
+            return
+    if typing.get_type_hints(cls)[keys[0]] is not dict:
+        raise ConfigError(f"{path}: {keys[0]!r} is not a mapping")
+    sub = target.get(keys[0])
+    target[keys[0]] = dict(sub) if isinstance(sub, dict) else {}
+    if keys[0] == "scenario_overrides":  # its keys are dotted scenario paths, kept as they are
+        target[keys[0]][".".join(keys[1:])] = value
+        return
+    _set(target[keys[0]], keys[1:], value)
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """Applies `key=value` strings to a config dict (YAML's shape); returns a new dict."""
+    """Applies `key=value` strings to a config dict (YAML's shape); returns a new dict whose
+    stages have the defaults merged in (and no `defaults:` key)."""
     import copy
 
     data = copy.deepcopy(data or {})
@@ -326,7 +308,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         stages = [{}]
     if not isinstance(stages, list):
         raise ConfigError("stages: expected a list")
-    stages = [{**defaults, **(s if isinstance(s, dict) else {})} for s in stages]
+    stages = [merge_stage(defaults, s if isinstance(s, dict) else {}) for s in stages]
     for text in overrides:
         keys, value = parse_override(text)
         if keys[0] == "stages":
@@ -345,7 +327,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         elif keys[0] == "defaults":
             if len(keys) < 2:
                 raise ConfigError(f"override {text!r}: use defaults.<key>=value")
-            for i, st in enumerate(stages):
+            for st in stages:
                 _set_stage(st, keys[1:], value, ".".join(keys))
         elif keys[0] in RUN_FIELDS:
             if len(keys) > 1:
@@ -356,20 +338,100 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
                 _set(data[keys[0]], keys[1:], value)
             else:
                 data[keys[0]] = value
-        elif keys[0] in STAGE_FIELDS:
+        elif keys[0] in STAGE_FIELDS or keys[0] in SECTION_OF:
             for st in stages:
                 _set_stage(st, keys, value, ".".join(keys))
         else:
-            raise _unknown(".".join(keys), keys[0], TOP_KEYS | set(STAGE_FIELDS))
+            raise _unknown(".".join(keys), keys[0], TOP_KEYS | set(STAGE_FIELDS) | set(SECTION_OF))
     data["stages"] = stages
     return data
 
 
+# ---------------------------------------------------------------- composition
+def _base_file(ref: str, here: Path, key: str) -> Path:
+    path = Path(ref)
+    if not path.is_absolute():
+        path = here / path
+    if not path.exists():
+        raise ConfigError(f"{key}: file {str(path)!r} not found")
+    return path
+
+
+def resolve_bases(data: dict, where: Path, seen: tuple = ()) -> dict:
+    """A config file's mapping with its `base:` references filled in (paths relative to the
+    file's folder `where`):
+
+    * top level `base: FILE`: FILE's config under this one; `defaults` and `net` merge (a
+      section key at a time), `stages` and every other key given here replace FILE's;
+    * a stage's `base: FILE#STAGE` (or `#STAGE` for an earlier stage of this same file): that
+      stage, with its file's defaults, under this stage's keys (a section key at a time).
+    """
+    if not isinstance(data, dict):
+        return data
+    data = dict(data)
+    ref = data.pop("base", None)
+    if ref is not None:
+        if not isinstance(ref, str) or not ref:
+            raise ConfigError(f"base: expected a config file path, got {ref!r}")
+        path = _base_file(ref, where, "base")
+        if path.resolve() in seen:
+            raise ConfigError(f"base: {str(path)!r} is its own base (a cycle)")
+        under = resolve_bases(read_yaml(path), path.parent, seen + (path.resolve(),))
+        merged = dict(under)
+        for key, value in data.items():
+            if key == "defaults" and isinstance(value, dict):
+                merged[key] = merge_stage(under.get("defaults") or {}, value)
+            elif key == "net" and isinstance(value, dict):
+                merged[key] = {**(under.get("net") or {}), **value}
+            else:
+                merged[key] = value
+        data = merged
+    stages = data.get("stages")
+    if isinstance(stages, list):
+        resolved: list = []  # a `#STAGE` base names an earlier stage of this file, already resolved
+        for i, st in enumerate(stages):
+            resolved.append(_stage_base(st, {**data, "stages": resolved}, where, seen, i))
+        data["stages"] = resolved
+    return data
+
+
+def _stage_base(stage, data: dict, where: Path, seen: tuple, i: int):
+    if not isinstance(stage, dict) or "base" not in stage:
+        return stage
+    stage = dict(stage)
+    ref = stage.pop("base")
+    key = f"stages[{i}].base"
+    if not isinstance(ref, str) or "#" not in ref:
+        raise ConfigError(f"{key}: expected FILE#STAGE (or #STAGE for a stage of this file), got {ref!r}")
+    file_part, _, name = ref.partition("#")
+    if file_part:
+        path = _base_file(file_part, where, key)
+        if path.resolve() in seen:
+            raise ConfigError(f"{key}: {str(path)!r} is its own base (a cycle)")
+        source = resolve_bases(read_yaml(path), path.parent, seen + (path.resolve(),))
+    else:
+        source = data
+    found = [s for s in source.get("stages") or [] if isinstance(s, dict) and s.get("name") == name]
+    if not found:
+        names = [s.get("name") for s in source.get("stages") or [] if isinstance(s, dict)]
+        raise ConfigError(f"{key}: no stage {name!r} in {file_part or 'this file before this stage'} "
+                          f"(stages: {names})")
+    return merge_stage(merge_stage(source.get("defaults") or {}, found[0]), stage)
+
+
 def load_config(path=None, overrides: list[str] | None = None, check_sources: bool = True) -> RunConfig:
-    """Reads a YAML file (default: configs/curriculum.yaml), applies overrides, validates."""
-    data = read_yaml(path if path is not None else DEFAULT_CONFIG)
+    """Reads a YAML file (default: configs/curriculum.yaml) and its bases, applies overrides,
+    validates."""
+    path = Path(path if path is not None else DEFAULT_CONFIG)
+    data = resolve_bases(read_yaml(path), path.parent)
     cfg = build_config(apply_overrides(data, overrides or []))
     from terranav_jax.train.validate import validate
 
     validate(cfg, check_sources=check_sources)
     return cfg
+
+
+__all__ = ["CONFIG_DIR", "DEFAULT_CONFIG", "NAME_RE", "NET_MODULES", "SECTIONS", "SECTION_OF", "TRAIN_MODALITIES",
+           "CollectionConfig", "ConfigError", "LearnerConfig", "ReplayConfig", "RunConfig", "SelectionConfig",
+           "StageConfig", "TaskConfig", "TransferConfig", "apply_overrides", "build_config", "flat_stage",
+           "load_config", "merge_stage", "nest_stage", "parse_override", "read_yaml", "resolve_bases", "to_dict"]

@@ -28,7 +28,8 @@ Choices (paper III-A-1 and Table III; see also the README):
   frames reuse the observation's features (`replay.frame_plan`).
 * Target: y = r + gamma (1 - done) Q_target(s', a*), with a* = argmax Q_online(s') when
   `double_dqn` (else max Q_target). With `n_step` = n > 1: y = R_n + gamma^n (1 - done)
-  Q_target(s_{t+n}, a*), R_n the discounted n-step return cut at the episode's end. Every `done` is terminal, timeouts included: with
+  Q_target(s_{t+n}, a*), R_n the discounted n-step return cut at the episode's end. Every
+  `done` is terminal, timeouts included: with
   auto-reset the true final observation of a timed-out episode is not kept, and with
   gamma = 0.9 (a ~10-step horizon) against 400-step episodes the bias is negligible.
 * Target network: a hard copy every `target_period` gradient steps (`target_update:
@@ -108,35 +109,38 @@ def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict
 
 def epsilon(stage: StageConfig, env_steps):
     """Table III schedule, read as max(eps_min, ...) (see the module docstring)."""
-    eps = stage.eps_init - (stage.eps_init - stage.eps_min) * stage.eps_decay * env_steps.astype(jnp.float32)
-    return jnp.maximum(stage.eps_min, eps)
+    c = stage.collection
+    eps = c.eps_init - (c.eps_init - c.eps_min) * c.eps_decay * env_steps.astype(jnp.float32)
+    return jnp.maximum(c.eps_min, eps)
 
 
 def learning_rate(stage: StageConfig, start_rows: int = 0):
     """Adam's step size: Table III's constant lr, or with lr_schedule='linear' a linear fall
     to lr_end over the stage's gradient steps (those after learning starts)."""
-    if stage.lr_schedule == "constant":
-        return stage.lr
-    rounds = -(-max(stage.iterations - start_rows, 1) // stage.update_every)
-    return optax.linear_schedule(stage.lr, stage.lr_end, max(1, rounds * stage.updates_per_iteration))
+    learner = stage.learner
+    if learner.lr_schedule == "constant":
+        return learner.lr
+    rounds = -(-max(stage.collection.iterations - start_rows, 1) // learner.update_every)
+    return optax.linear_schedule(learner.lr, learner.lr_end, max(1, rounds * learner.updates_per_iteration))
 
 
 def stage_env_config(stage: StageConfig) -> EnvConfig:
     """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
     (sized by the stage's resolved `sensors`, i.e. for its network; see resolve.resolve_sensors)."""
-    reward = RewardConfig(terms=REWARD_PRESETS[stage.reward], r_goal=stage.r_goal, r_overturn=stage.r_overturn)
-    sensed = tuple(m for m in stage.modalities if m != "pose")
+    task = stage.task
+    reward = RewardConfig(terms=REWARD_PRESETS[task.reward], r_goal=task.r_goal, r_overturn=task.r_overturn)
+    sensed = tuple(m for m in stage.task.modalities if m != "pose")
     sensors = None
     if sensed:
         from terranav_jax.train.resolve import sensor_config
 
         sensors = sensor_config(sensed, stage.sensors)
-    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.wheel_contact,
-                     lattice_reading=stage.lattice_reading)
+    return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.task.wheel_contact,
+                     lattice_reading=stage.task.lattice_reading)
 
 
 def make_stage_env(stage: StageConfig) -> UGVEnv:
-    return make_env(stage.scenario, dict(stage.scenario_overrides) or None, stage_env_config(stage))
+    return make_env(stage.task.scenario, dict(stage.task.scenario_overrides) or None, stage_env_config(stage))
 
 
 class Trainer(NamedTuple):
@@ -169,31 +173,31 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     """devices: "auto" (shard over every device when there are several and they divide
     num_envs), None or 1 (one device), an int n or a list of devices (sharding.resolve_devices)."""
     env = env if env is not None else make_stage_env(stage)
-    devs = sharding.resolve_devices(stage.num_envs, devices)
+    devs = sharding.resolve_devices(stage.collection.num_envs, devices)
     mesh = sharding.make_mesh(devs) if devs else None
     # the sampled batches (updates_per_iteration, batch_size, ...): split over the batch axis,
     # so the loss and gradient are computed data parallel and their means all-reduced
     batch_sharding = None
-    if mesh is not None and stage.batch_size % mesh.devices.size == 0:
+    if mesh is not None and stage.learner.batch_size % mesh.devices.size == 0:
         batch_sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, sharding.DATA))
-    venv = VecEnv(env, stage.num_envs, stage.resets_per_step or None)
+    venv = VecEnv(env, stage.collection.num_envs, stage.collection.resets_per_step or None)
     net = QNetwork(net_cfg)
     if env.num_actions != net_cfg.num_actions:
         raise ValueError(f"env has {env.num_actions} actions, net_cfg.num_actions is {net_cfg.num_actions}")
-    num_envs, num_actions = stage.num_envs, env.num_actions
+    num_envs, num_actions = stage.collection.num_envs, env.num_actions
     modules = net_cfg.modalities  # encoders, canonical order
-    frozen = tuple(m for m in ("pose", "image", "point", "laser", "rgb", "policy") if m in stage.freeze)
+    frozen = tuple(m for m in ("pose", "image", "point", "laser", "rgb", "policy") if m in stage.transfer.freeze)
     cached = tuple(m for m in modules if m in frozen)  # frozen encoders: features, not raw frames
     stacked = tuple(m for m in modules if m in STACKED)
     feat_shape = feature_shapes(net_cfg)
     lags = FRAME_LAGS
     lag_index = jnp.asarray(lags, jnp.int32)
-    rows = replay.capacity_rows(stage.buffer_size, num_envs)
+    rows = replay.capacity_rows(stage.replay.buffer_size, num_envs)
     # Updates start once this many rows are written (2: a row and its successor).
     # (n-step returns need n successors: n + 1 rows.)
-    start_rows = max(-(-stage.learning_starts // num_envs), stage.n_step + 1)
+    start_rows = max(-(-stage.learner.learning_starts // num_envs), stage.learner.n_step + 1)
 
-    transforms = [optax.clip_by_global_norm(stage.max_grad_norm)] if stage.max_grad_norm > 0 else []
+    transforms = [optax.clip_by_global_norm(stage.learner.max_grad_norm)] if stage.learner.max_grad_norm > 0 else []
     tx = optax.chain(*transforms, optax.adam(learning_rate(stage, start_rows)))
 
     def variables(params, frozen_params):
@@ -219,7 +223,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         if params is None:
             params = net.init(k_net, dummy_observation(net_cfg))["params"]
         trainable, frozen_params = split_params(params, frozen)
-        row, dtypes = replay_row(net_cfg, cached, stage.buffer_dtype)
+        row, dtypes = replay_row(net_cfg, cached, stage.replay.buffer_dtype)
         features = {m: jnp.zeros((num_envs, HISTORY, feat_shape[m][-1]), jnp.float32) for m in cached if m in STACKED}
         return TrainState(
             params=trainable,
@@ -240,7 +244,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         the others are encoded from raw frames. `shared`: features of the observation whose
         frames the next observation shares (replay.frame_plan), reused instead of re-encoded."""
         out = {}
-        plan = replay.frame_plan(lags, stage.n_step)
+        plan = replay.frame_plan(lags, stage.learner.n_step)
         for m in modules:
             if m in cached:
                 out[m] = obs[m]
@@ -260,7 +264,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         q_sa = jnp.take_along_axis(q, batch["action"][:, None], axis=-1)[:, 0]
         q_next_target = head(target_params, frozen_params, batch_features(target_params, frozen_params,
                                                                           batch["next_obs"]))
-        if stage.double_dqn:
+        if stage.learner.double_dqn:
             online = jax.lax.stop_gradient(params)
             f_next = batch_features(online, frozen_params, batch["next_obs"], shared=jax.lax.stop_gradient(f_obs))
             a_star = jnp.argmax(head(online, frozen_params, f_next), axis=-1)
@@ -268,8 +272,8 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         else:
             q_next = jnp.max(q_next_target, axis=-1)
         not_done = 1.0 - batch["done"].astype(jnp.float32)
-        y = jax.lax.stop_gradient(batch["reward"] + stage.gamma ** stage.n_step * not_done * q_next)
-        loss = jnp.mean(optax.huber_loss(q_sa, y, delta=stage.huber_delta))
+        y = jax.lax.stop_gradient(batch["reward"] + stage.learner.gamma ** stage.learner.n_step * not_done * q_next)
+        loss = jnp.mean(optax.huber_loss(q_sa, y, delta=stage.learner.huber_delta))
         return loss, {"q_mean": jnp.mean(q_sa), "td_abs": jnp.mean(jnp.abs(q_sa - y))}
 
     def update(params, target_params, opt_state, frozen_params, grad_steps, batch):
@@ -278,10 +282,10 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         updates, opt_state = tx.update(grads, opt_state, params)
         params = optax.apply_updates(params, updates)
         grad_steps = grad_steps + 1
-        if stage.target_update == "polyak":
-            target_params = optax.incremental_update(params, target_params, stage.tau)
+        if stage.learner.target_update == "polyak":
+            target_params = optax.incremental_update(params, target_params, stage.learner.tau)
         else:
-            copy = grad_steps % stage.target_period == 0
+            copy = grad_steps % stage.learner.target_period == 0
             target_params = jax.tree.map(lambda p, t: jnp.where(copy, p, t), params, target_params)
         return params, target_params, opt_state, grad_steps, loss, aux
 
@@ -324,7 +328,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         env_state = venv.step(state.env, action)
         m = env_state.env.metrics
         buffer = replay.add(state.buffer, row, state.env.env.info["step"], action,
-                            env_state.env.reward * stage.reward_scale, env_state.env.done, m["valid"])
+                            env_state.env.reward * stage.learner.reward_scale, env_state.env.done, m["valid"])
         if mesh is not None:  # keep the env axis split inside the loop body, too
             env_state = jax.lax.with_sharding_constraint(env_state, shardings.env)
             buffer = jax.lax.with_sharding_constraint(buffer, shardings.buffer)
@@ -332,8 +336,9 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         # learn: updates_per_iteration gradient steps once enough rows are stored. The
         # batches are drawn here, outside the cond and the scan: passing the (large) buffer
         # into their bodies makes XLA copy it every iteration.
-        keys = jax.random.split(k_learn, stage.updates_per_iteration)
-        batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.batch_size, lags, stage.n_step, stage.gamma))(keys)
+        keys = jax.random.split(k_learn, stage.learner.updates_per_iteration)
+        batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.learner.batch_size, lags, stage.learner.n_step,
+                                                   stage.learner.gamma))(keys)
         if batch_sharding is not None:  # data-parallel learning: each device takes a slice of
             batches = jax.lax.with_sharding_constraint(batches, batch_sharding)  # the batch
 
@@ -350,7 +355,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         def skip(carry):
             return carry, jnp.float32(jnp.nan), jnp.float32(jnp.nan)
 
-        ready = (buffer.total >= start_rows) & (state.iteration % stage.update_every == 0)
+        ready = (buffer.total >= start_rows) & (state.iteration % stage.learner.update_every == 0)
         carry = (state.params, state.target_params, state.opt_state, state.grad_steps)
         (params, target, opt_state, grad_steps), loss, q_mean = jax.lax.cond(ready, learn, skip, carry)
 
@@ -381,7 +386,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         if traces[0] > 1:  # a second trace means the state's shapes/dtypes/shardings changed
             raise AssertionError(f"stage {stage.name!r}: the training chunk was traced {traces[0]} times; "
                                  "it must compile once per trainer")
-        return jax.lax.scan(iteration, state, None, length=stage.chunk_iterations)
+        return jax.lax.scan(iteration, state, None, length=stage.collection.chunk_iterations)
 
     if mesh is None:
         chunk = jax.jit(_chunk, donate_argnums=0)
@@ -409,7 +414,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     def train(key):
         state = init_state(key)
         outs = []
-        for _ in range(stage.iterations // stage.chunk_iterations):
+        for _ in range(stage.collection.iterations // stage.collection.chunk_iterations):
             state, metrics = chunk(state)
             outs.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)

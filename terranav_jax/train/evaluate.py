@@ -11,8 +11,6 @@ share one program, and new parameters never retrace.
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -116,29 +114,12 @@ def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | No
     Returns per-episode numpy arrays: the outcome flags (success, collision, overturn,
     timeout, out_of_bounds, blowup, strike), episode_return, episode_length (steps),
     travelled (m), speed_mean (m/s), start_distance and final_distance (m), per-term reward
-    sums r_dis_sum ... r_rp_sum, and finished. `key` is a raw PRNG key. `capacity` (default:
+    sums r_dis_sum ... r_rp_sum, and finished (`terranav_jax.metrics.episode_metrics` summarises
+them). `key` is a raw PRNG key. `capacity` (default:
     num_episodes) is the largest episode count the compiled program serves.
     """
     records = evaluator(env, net, capacity or num_episodes, slots)(params, key, num_episodes)
     return {k: np.asarray(v) for k, v in jax.device_get(records).items()}
 
 
-def summarize(records: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Rates and means over the episodes of `evaluate_policy` (plain floats, JSON-safe)."""
-    n = len(records["success"])
-    out: dict[str, Any] = {"episodes": int(n)}
-    for k in FLAGS:
-        out[f"{k}_rate"] = float(np.mean(records[k])) if n else 0.0
-    for k in ("episode_return", "episode_length", "travelled", "speed_mean"):
-        out[f"{k}_mean"] = float(np.mean(records[k])) if n else 0.0
-    stuck = records["stuck"].astype(bool)  # terranav_jax.rollout: no progress over its last window
-    out["stuck_rate"] = float(np.mean(stuck)) if n else 0.0
-    out["timeout_stuck_rate"] = float(np.mean(stuck & records["timeout"].astype(bool))) if n else 0.0
-    succ = records["success"].astype(bool)
-    out["travelled_success_mean"] = float(np.mean(records["travelled"][succ])) if succ.any() else float("nan")
-    steps = np.maximum(records["episode_length"], 1)
-    out["step_reward_mean"] = float(np.mean(records["episode_return"] / steps)) if n else 0.0
-    return out
-
-
-__all__ = ["FLAGS", "OUTCOMES", "REWARD_TERMS", "Evaluator", "evaluate_policy", "evaluator", "summarize"]
+__all__ = ["FLAGS", "OUTCOMES", "REWARD_TERMS", "Evaluator", "evaluate_policy", "evaluator"]

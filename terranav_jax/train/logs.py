@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from terranav_jax.metrics import EXTRA_KEYS, METRIC_KEYS
 from terranav_jax.train import files
 from terranav_jax.train.config import StageConfig
 from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS
@@ -63,6 +64,8 @@ class CsvLog:
 def _fmt(v):
     if isinstance(v, (bool, np.bool_)):
         return int(v)
+    if v is None:
+        return ""
     if isinstance(v, (float, np.floating)):
         return "" if math.isnan(v) else f"{float(v):.6g}"
     return v
@@ -77,10 +80,8 @@ class StageLogger:
         self.iterations = CsvLog(stage_dir / "iterations.csv",
                                  ["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", *ITER_KEYS],
                                  keep)
-        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "split", "success_rate", "collision_rate",
-                                                        "overturn_rate", "timeout_rate", "out_of_bounds_rate",
-                                                        "stuck_rate", "timeout_stuck_rate", "episode_return_mean",
-                                                        "episode_length_mean", "speed_mean_mean"],
+        # one row per evaluation: its split and terranav_jax.metrics.episode_metrics' summary
+        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "split", *METRIC_KEYS, *EXTRA_KEYS],
                             keep)
         self.tb = None
         if tensorboard:
@@ -92,7 +93,7 @@ class StageLogger:
 
     def chunk(self, metrics: dict, first_iteration: int, grad_steps: int, wall_s: float):
         """metrics: numpy arrays (chunk, ...) of one chunk; first_iteration: its first index (1-based)."""
-        n_envs = self.stage.num_envs
+        n_envs = self.stage.collection.num_envs
         done = metrics["episode_done"]
         ep_rows, it_rows = [], []
         for t in range(done.shape[0]):
@@ -124,11 +125,10 @@ class StageLogger:
             self.tb.flush()
 
     def evaluation(self, iteration: int, summary: dict, split: str = "test"):
-        row = {"iteration": iteration, "env_steps": iteration * self.stage.num_envs, "split": split,
-               "success_rate": summary["success_rate"], **summary}
+        row = {"iteration": iteration, "env_steps": iteration * self.stage.collection.num_envs, "split": split, **summary}
         self.evals.write([{k: _fmt(v) for k, v in row.items()}])
         if self.tb is not None:
-            for k in ("success_rate", "collision_rate", "overturn_rate", "episode_return_mean"):
+            for k in ("success_rate", "collision_rate", "overturn_rate", "avg_episode_reward"):
                 self.tb.add_scalar(f"eval_{split}/{k}", summary[k], iteration)
             self.tb.flush()
 

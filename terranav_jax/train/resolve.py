@@ -23,12 +23,12 @@ def net_config(cfg: RunConfig, stage: StageConfig):
                 raise ConfigError(f"{where}.num_actions: the action set decides it (the stage's `lattice_reading`)")
     from terranav_jax.actions import READINGS, LatticeConfig, lattice_actions
 
-    if stage.lattice_reading not in READINGS:
+    if stage.task.lattice_reading not in READINGS:
         raise ConfigError(f"stages.{stage.name}.lattice_reading: must be one of {list(READINGS)}, "
-                          f"got {stage.lattice_reading!r}")
+                          f"got {stage.task.lattice_reading!r}")
     try:
-        num_actions = len(lattice_actions(LatticeConfig(reading=stage.lattice_reading)))
-        return get_preset(cfg.net_preset, **{**cfg.net, **stage.net, "modalities": tuple(stage.modalities),
+        num_actions = len(lattice_actions(LatticeConfig(reading=stage.task.lattice_reading)))
+        return get_preset(cfg.net_preset, **{**cfg.net, **stage.net, "modalities": tuple(stage.task.modalities),
                                              "num_actions": num_actions})
     except KeyError as e:
         raise ConfigError(f"net_preset: {e.args[0]}") from None
@@ -44,7 +44,7 @@ def resolve_sensors(cfg: RunConfig, stage: StageConfig) -> dict:
     {'preset': net_preset, 'depth' and 'rgb': {'height', 'width'} = net image_size, 'points':
     {'n_points'} = net num_points, 'laser': {'n_beams'} = net num_beams}. The resolved config then
     describes the env on its own."""
-    sensed = [SENSOR_OF[m] for m in stage.modalities if m in SENSOR_OF]
+    sensed = [SENSOR_OF[m] for m in stage.task.modalities if m in SENSOR_OF]
     if not sensed:
         return dict(stage.sensors)
     net_cfg = net_config(cfg, stage)

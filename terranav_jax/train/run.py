@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from terranav_jax.metrics import episode_metrics
 from terranav_jax.nets import init_params, load_modules, param_shapes
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
@@ -36,7 +37,7 @@ from terranav_jax.train.checkpoint import stage_dir_has_checkpoint
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig
 from terranav_jax.train.resolve import net_config
 from terranav_jax.train.dqn import Trainer, make_train, split_params
-from terranav_jax.train.evaluate import evaluate_policy, evaluator, summarize
+from terranav_jax.train.evaluate import evaluate_policy, evaluator
 from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key
 from terranav_jax.train.logs import StageLogger, describe
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir,
@@ -81,7 +82,7 @@ class TrainingDiverged(RuntimeError):
 def initial_params(run_dir: Path, cfg: RunConfig, stage: StageConfig, net_cfg, key) -> dict:
     """Fresh parameters with the stage's `load` modules copied from their sources."""
     params = init_params(net_cfg, key)
-    for module, src in stage.load.items():
+    for module, src in stage.transfer.load.items():
         path = source_dir(run_dir, cfg, src)
         if not stage_dir_has_checkpoint(path):
             raise ConfigError(f"stages.{stage.name}.load.{module}: no checkpoint at {str(path)!r}")
@@ -138,8 +139,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     iteration = int(meta["iteration"])
     wall_before, train_before = float(meta["wall_s"]), float(meta.get("train_s", 0.0))
     logger = StageLogger(stage_dir, stage, iteration if iteration > 0 else None, cfg.tensorboard)
-    n_envs = stage.num_envs
-    total_env_steps = stage.iterations * n_envs
+    col, sel = stage.collection, stage.selection
+    n_envs = col.num_envs
+    total_env_steps = col.iterations * n_envs
     trained_s = 0.0  # this session's time in chunks (includes the first chunk's compile)
     steady = {"s": 0.0, "steps": 0}  # chunks after the first of this session: throughput without compiles
 
@@ -151,13 +153,13 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                               "stage_config": record})
 
     def evaluate(num, key):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
-        recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=stage.eval_episodes)
-        return recs, summarize(recs)
+        recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=sel.eval_episodes)
+        return recs, episode_metrics(recs, control_dt=trainer.env.config.control_dt)
 
-    best = BestParams(stage_dir) if stage.select_best else None
+    best = BestParams(stage_dir) if sel.select_best else None
 
-    if stage.eval_episodes:  # compile the greedy evaluation in a thread while training runs
-        evaluator(trainer.env, trainer.net, stage.eval_episodes).compile_async(state.full_params(), eval_key(cfg, index))
+    if sel.eval_episodes:  # compile the greedy evaluation in a thread while training runs
+        evaluator(trainer.env, trainer.net, sel.eval_episodes).compile_async(state.full_params(), eval_key(cfg, index))
 
     bar = None
     if progress:
@@ -167,7 +169,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                    desc=f"[{index + 1}/{len(cfg.stages)}] {label}", dynamic_ncols=True, mininterval=1.0)
     interrupted = False
     try:
-        while iteration < stage.iterations:
+        while iteration < col.iterations:
             t0 = time.time()
             state, metrics = trainer.chunk(state)
             metrics = jax.device_get(metrics)
@@ -175,7 +177,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             dt = time.time() - t0
             if trained_s > 0:
                 steady["s"] += dt
-                steady["steps"] += stage.chunk_iterations * n_envs
+                steady["steps"] += col.chunk_iterations * n_envs
             trained_s += dt
             first = iteration + 1
             bad = np.asarray(metrics["updated"]) & ~np.isfinite(np.asarray(metrics["loss"]))
@@ -184,28 +186,28 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 raise TrainingDiverged(
                     f"{label}: the loss is not finite at iteration {first + int(np.argmax(bad))}; the last good "
                     f"checkpoint is iteration {ckpt.latest_step() or 0}. Continue from it with a smaller step, e.g. "
-                    f"python -m terranav_jax.train --resume {run_dir} stages.{stage.name}.lr={stage.lr / 3:.3g}")
+                    f"python -m terranav_jax.train --resume {run_dir} stages.{stage.name}.lr={stage.learner.lr / 3:.3g}")
             iteration = int(state.iteration)
             logger.chunk(metrics, first, grad_steps, wall_before + time.time() - t_start)
             if bar is not None:
                 loss = np.nanmean(metrics["loss"]) if np.isfinite(metrics["loss"]).any() else float("nan")
-                bar.set_postfix({"sps": f"{stage.chunk_iterations * n_envs / dt:.0f}",
+                bar.set_postfix({"sps": f"{col.chunk_iterations * n_envs / dt:.0f}",
                                  "succ": f"{logger.train_success:.2f}", "eps": f"{metrics['epsilon'][-1]:.2f}",
                                  "loss": f"{loss:.3g}", "eps_done": logger.episodes_total}, refresh=False)
-                bar.update(stage.chunk_iterations * n_envs)
+                bar.update(col.chunk_iterations * n_envs)
             else:
-                print(f"[{label}] iteration {iteration}/{stage.iterations} ({iteration * n_envs} env steps): "
-                      f"{stage.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
+                print(f"[{label}] iteration {iteration}/{col.iterations} ({iteration * n_envs} env steps): "
+                      f"{col.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
                       f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
-            if stage.eval_every and iteration % stage.eval_every == 0 and iteration < stage.iterations \
-                    and stage.eval_episodes:
+            if sel.eval_every and iteration % sel.eval_every == 0 and iteration < col.iterations \
+                    and sel.eval_episodes:
                 msg, screen = f"[{label}] iteration {iteration}: greedy", None
-                if stage.screen_episodes:
-                    _, screen = evaluate(stage.screen_episodes, screen_key(cfg, index))
+                if sel.screen_episodes:
+                    _, screen = evaluate(sel.screen_episodes, screen_key(cfg, index))
                     logger.evaluation(iteration, screen, split="screen")
                     msg += f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes"
                 if should_validate(stage, best, screen):
-                    _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
+                    _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index))
                     logger.evaluation(iteration, summary, split="val")
                     kept = best is not None and best.offer(iteration, summary, state.full_params())
                     msg += ("" if screen is None else ",") + (
@@ -213,7 +215,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                         + (" (best so far: kept)" if kept else ""))
                 else:
                     msg += (f" (under the best validation {best.info['success_rate']:.2f} minus "
-                            f"{stage.screen_margin:g}: no validation)")
+                            f"{sel.screen_margin:g}: no validation)")
                 if bar is not None:
                     bar.write(msg)
                 else:
@@ -222,7 +224,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 save(iteration)
                 interrupted = True
                 break
-            if stage.checkpoint_every and iteration % stage.checkpoint_every == 0 and iteration < stage.iterations:
+            if col.checkpoint_every and iteration % col.checkpoint_every == 0 and iteration < col.iterations:
                 save(iteration)
     finally:
         if bar is not None:
@@ -234,7 +236,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
     if best is not None:  # the last parameters compete too, on the same validation episodes
-        _, summary = evaluate(stage.eval_episodes, validation_key(cfg, index))
+        _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index))
         logger.evaluation(iteration, summary, split="val")
         best.offer(iteration, summary, state.full_params())
         selected = dict(best.info)
@@ -250,8 +252,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     result = {
         "stage": stage.name,
         **({} if restart is None else {"restart": restart}),
-        "scenario": stage.scenario,
-        "modalities": list(stage.modalities),
+        "scenario": stage.task.scenario,
+        "modalities": list(stage.task.modalities),
         "iterations": iteration,
         "env_steps": iteration * n_envs,
         "train_s": train_before + trained_s,
@@ -260,14 +262,14 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     }
     if selected is not None:
         result["selected"] = selected
-    if stage.eval_episodes:
+    if sel.eval_episodes:
         t_eval = time.time()
-        recs, summary = evaluate(stage.eval_episodes, eval_key(cfg, index))
+        recs, summary = evaluate(sel.eval_episodes, eval_key(cfg, index))
         logger.evaluation(iteration, summary, split="test")
         result["eval"] = summary
         result["eval_s"] = time.time() - t_eval
-        result["success_bar"] = stage.success_bar
-        result["passed_bar"] = bool(summary["success_rate"] >= stage.success_bar)
+        result["success_bar"] = sel.success_bar
+        result["passed_bar"] = bool(summary["success_rate"] >= sel.success_bar)
         files.write_json(stage_dir / "eval_final.json",
                          {"summary": summary, "records": {k: v.tolist() for k, v in recs.items()}})
     result["wall_s"] = wall_before + time.time() - t_start
@@ -290,7 +292,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     stage = cfg.stages[index]
     trainer = trainer or make_train(stage, net_config(cfg, stage))  # one compile for every restart
     results = []
-    for r in range(stage.restarts):
+    for r in range(stage.selection.restarts):
         done = stage_directory(run_dir, stage, r) / "done.json"
         if done.exists():
             results.append(files.read_json(done))
@@ -302,7 +304,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
         results.append(files.read_json(done))  # as a resumed run reads it (NaN -> null)
         if stop.requested:
             return {"stage": stage.name, "interrupted": True, "restart": r}
-    score = [(res["selected"]["success_rate"], res["selected"]["episode_return_mean"], -r)
+    score = [(res["selected"]["success_rate"], res["selected"]["avg_episode_reward"], -r)
              for r, res in enumerate(results)]
     best = max(range(len(results)), key=lambda r: score[r])
     stage_dir = stage_directory(run_dir, stage)
@@ -349,7 +351,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
             if done.exists():
                 results[stage.name] = files.read_json(done)
                 continue
-            if stage.restarts > 1:
+            if stage.selection.restarts > 1:
                 result = run_restarts(run_dir, cfg, i, stop, progress)
             else:
                 result = run_stage(run_dir, cfg, i, stop, progress)

@@ -1,4 +1,6 @@
-"""The run folder: where a run and its stages live, and what a resumed run may change.
+"""The run folder: where a run and its stages live, what a resumed run may change, and the one
+API that reads a run back (`RunFolder`, `StageFolder`: train --resume, evaluate, export and the
+report read runs through it).
 
   <out_dir>/<name>-<timestamp>/      one run (and a <name>-latest link to it)
     config.yaml                      the resolved config (every stage fully written out)
@@ -9,8 +11,10 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import datetime as _dt
+import json
 import os
 from pathlib import Path
 
@@ -18,7 +22,7 @@ import yaml
 
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train import files
-from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, to_dict
+from terranav_jax.train.config import ConfigError, RunConfig, StageConfig, flat_stage, to_dict
 from terranav_jax.train.resolve import net_config
 
 
@@ -43,23 +47,36 @@ def new_run_dir(cfg: RunConfig) -> Path:
     return run_dir
 
 
-def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
-    """A run's saved config.yaml, with `overrides` (key=value) applied and written back: a resumed
-    stage checks that its checkpoint's config allows the change (`check_resume_config`)."""
+def read_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
+    """The one reader of a run folder's config.yaml (train --resume, evaluate, export, report):
+    the resolved config, type-checked (not validated: a finished run's sources may be gone),
+    with `overrides` (key=value) applied. Errors are one ConfigError line naming the file."""
     from terranav_jax.train.config import apply_overrides, build_config
-    from terranav_jax.train.validate import validate
 
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
-        raise ConfigError(f"--resume: {str(run_dir)!r} has no config.yaml (not a run directory)")
+        raise ConfigError(f"{str(run_dir)!r} has no config.yaml (not a run folder)")
     try:
         data = files.read_yaml(path)
     except files.RunFileError as e:
         raise ConfigError(str(e)) from None
     try:
-        cfg = build_config(apply_overrides(data, overrides or []))
+        return build_config(apply_overrides(data, overrides or []))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
+
+
+def read_run_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
+    """A run's saved config (`read_config`), validated for training on, with `overrides` applied
+    and written back: a resumed stage checks that its checkpoint's config allows the change
+    (`check_resume_config`)."""
+    from terranav_jax.train.validate import validate
+
+    path = Path(run_dir) / "config.yaml"
+    try:
+        cfg = read_config(run_dir, overrides)
+    except ConfigError as e:
+        raise ConfigError(f"--resume: {e}") from None
     validate(cfg, check_sources=True)
     if overrides:  # refuse what no checkpoint allows before anything is written or compiled
         check_resume(Path(run_dir), cfg)
@@ -73,7 +90,7 @@ def check_resume(run_dir: Path, cfg: RunConfig) -> None:
     for i, stage in enumerate(cfg.stages):
         if (run_dir / stage.name / "done.json").exists():
             continue
-        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.restarts)]
+        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.selection.restarts)]
         for d in dirs:
             steps = ckpt_lib.complete_steps(d / "checkpoints")
             if not steps or (d / "done.json").exists():
@@ -93,10 +110,11 @@ RESUME_MAY_CHANGE = ("iterations", "lr", "lr_end", "max_grad_norm", "eval_every"
 
 
 def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
-    """What a checkpoint remembers of its stage's config: every stage key and the network."""
+    """What a checkpoint remembers of its stage's config: every stage key by its own name (the
+    sections opened out, as checkpoints before sections wrote it) and the network."""
     import json
 
-    record = to_dict(dataclasses.replace(cfg, stages=(stage,)))["stages"][0]
+    record = flat_stage(to_dict(dataclasses.replace(cfg, stages=(stage,)))["stages"][0])
     record["net"] = dataclasses.asdict(net_config(cfg, stage))
     return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
 
@@ -132,3 +150,76 @@ def check_stage_paths(run_dir: Path, cfg: RunConfig) -> None:
         if path.is_symlink() and not path.exists():
             raise ConfigError(f"{path}: a symlink to {os.readlink(path)!r}, which does not exist; "
                               f"remove the link or point it at the stage's folder")
+
+
+# ---------------------------------------------------------------- reading a run back
+@dataclasses.dataclass(frozen=True)
+class StageFolder:
+    """One stage's folder (or one restart's): its checkpoints and what the trainer wrote."""
+
+    dir: Path
+
+    def restart(self, r: int) -> "StageFolder":
+        return StageFolder(self.dir / f"restart_{r}")
+
+    @property
+    def checkpoints(self) -> list[int]:
+        """The complete checkpoints' iterations, oldest first."""
+        return ckpt_lib.complete_steps(self.dir / "checkpoints")
+
+    @property
+    def has_checkpoint(self) -> bool:
+        return bool(self.checkpoints)
+
+    def load_params(self, step: int | None = None) -> dict:
+        """The stage's parameters: its newest readable checkpoint (or `step`)."""
+        return ckpt_lib.load_params(self.dir, step)
+
+    def _json(self, name: str) -> dict | None:
+        path = self.dir / name
+        if not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except (json.JSONDecodeError, OSError):  # a half-written file of a killed run: absent
+            return None
+
+    def result(self) -> dict | None:
+        """done.json: the finished stage's record (selected parameters, test evaluation, wall time)."""
+        return self._json("done.json")
+
+    def final_evaluation(self) -> dict | None:
+        """eval_final.json: {summary (metrics.episode_metrics), records (per test episode)}."""
+        return self._json("eval_final.json")
+
+    def best(self) -> dict | None:
+        """best.json (select_best): {iteration, success_rate, avg_episode_reward} of the kept parameters."""
+        return self._json("best.json")
+
+    def rows(self, name: str) -> list[dict]:
+        """A log's rows (episodes.csv, iterations.csv, evals.csv) as dicts of strings; [] if absent."""
+        path = self.dir / name
+        if not path.exists():
+            return []
+        with path.open(newline="") as f:
+            return list(csv.DictReader(f))
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFolder:
+    """A training run's folder: its resolved config and its stages."""
+
+    dir: Path
+    config: RunConfig
+
+    def stage(self, stage: StageConfig | str) -> StageFolder:
+        name = stage if isinstance(stage, str) else stage.name
+        return StageFolder(self.dir / name)
+
+    def summary(self) -> dict | None:
+        return StageFolder(self.dir)._json("summary.json")
+
+
+def open_run(path) -> RunFolder:
+    """The run folder at `path` (ConfigError naming the file when its config.yaml is missing or bad)."""
+    return RunFolder(Path(path), read_config(path))

@@ -6,10 +6,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import jax
-import numpy as np
-
-from terranav_jax.train import files
+from terranav_jax.train import checkpoint, files
 from terranav_jax.train.config import StageConfig
 
 
@@ -17,13 +14,13 @@ def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict 
     """Whether a full validation runs after this screen (always without screening)."""
     if screen is None or best is None or best.info is None:
         return True
-    return screen["success_rate"] >= best.info["success_rate"] - stage.screen_margin - 1e-9
+    return screen["success_rate"] >= best.info["success_rate"] - stage.selection.screen_margin - 1e-9
 
 
 class BestParams:
     """select_best: the best validation parameters of a stage, kept atomically in <stage>/best/.
 
-    `best.json` ({iteration, success_rate, episode_return_mean}) is written after the orbax
+    `best.json` ({iteration, success_rate, avg_episode_reward}) is written after the orbax
     save completes, so a half-written save is never taken for the best (resume reads both).
     """
 
@@ -37,34 +34,27 @@ class BestParams:
 
     @staticmethod
     def score(summary: dict) -> tuple[float, float]:
-        return float(summary["success_rate"]), float(summary["episode_return_mean"])
+        return float(summary["success_rate"]), float(summary["avg_episode_reward"])
 
     def offer(self, iteration: int, summary: dict, params) -> bool:
         """Keeps `params` when they beat the best so far; True when they did."""
-        if self.info is not None and self.score(summary) <= (self.info["success_rate"], self.info["episode_return_mean"]):
+        if self.info is not None and self.score(summary) <= (self.info["success_rate"], self.info["avg_episode_reward"]):
             return False
-        import orbax.checkpoint as ocp
-
         tmp, old = self.dir.with_name("best.tmp"), self.dir.with_name("best.old")
         if tmp.exists():
             shutil.rmtree(tmp)
-        with ocp.StandardCheckpointer() as saver:
-            saver.save(tmp.resolve(), jax.device_get(params))
+        checkpoint.save_tree(tmp, params)
         if self.dir.exists():  # keep the previous best until the new one is in place
             if old.exists():
                 shutil.rmtree(old)
             self.dir.rename(old)
         tmp.rename(self.dir)
         self.info = {"iteration": int(iteration), "success_rate": float(summary["success_rate"]),
-                     "episode_return_mean": float(summary["episode_return_mean"])}
+                     "avg_episode_reward": float(summary["avg_episode_reward"])}
         files.write_json(self.info_path, self.info)
         if old.exists():
             shutil.rmtree(old)
         return True
 
     def restore(self, like):
-        import orbax.checkpoint as ocp
-
-        abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
-        with ocp.StandardCheckpointer() as loader:
-            return loader.restore(self.dir.resolve(), abstract)
+        return checkpoint.restore_tree(self.dir, like)

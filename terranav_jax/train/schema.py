@@ -1,0 +1,243 @@
+"""The training config's types: a run of stages, each stage in typed sections that check
+their own values (`train/config.py` reads them from YAML; `validate.py` checks across
+sections and stages)."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CONFIG_DIR = REPO_ROOT / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "curriculum.yaml"
+NET_MODULES = ("pose", "image", "point", "laser", "rgb", "policy")
+TRAIN_MODALITIES = ("pose", "image", "point", "laser", "rgb")  # laser / rgb: the Table VII baselines
+
+
+NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_-]*")  # run and stage names: folder names, never '.' or '..'
+
+
+class ConfigError(ValueError):
+    """A training config or override is invalid; the message names the key."""
+
+
+def _positive(path: str, value, allow_zero: bool = False) -> None:
+    if value < 0 or (value == 0 and not allow_zero):
+        raise ConfigError(f"{path}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+def _one_of(path: str, value, choices) -> None:
+    if value not in choices:
+        names = [repr(c) for c in choices]
+        raise ConfigError(f"{path}: must be {', '.join(names[:-1])} or {names[-1]}, got {value!r}")
+
+
+def _within(path: str, value, lo, hi, hi_open: bool = False) -> None:
+    if not (lo <= value < hi if hi_open else lo <= value <= hi):
+        raise ConfigError(f"{path}: must be in [{lo:g}, {hi:g}{')' if hi_open else ']'}, got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """What the stage learns: the scene, the reward (Table II), what the network sees, the vehicle."""
+
+    scenario: str = "flat_open"  # a shipped scenario name or a YAML path
+    scenario_overrides: dict = dataclasses.field(default_factory=dict)  # {dotted.key: value}
+    modalities: tuple[str, ...] = ("pose",)
+    reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
+    r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
+    r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
+    wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
+    lattice_reading: str = "simultaneous"  # Algorithm 1 as written, or "fastest_first" (actions.py)
+
+    def check(self, p: str) -> None:
+        bad = [m for m in self.modalities if m not in TRAIN_MODALITIES]
+        if bad or "pose" not in self.modalities:
+            raise ConfigError(f"{p}.modalities: must include 'pose' and be among {list(TRAIN_MODALITIES)}, "
+                              f"got {list(self.modalities)}")
+        if self.r_overturn > 0:
+            raise ConfigError(f"{p}.r_overturn: a penalty, must be <= 0, got {self.r_overturn}")
+        _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "closest"))
+
+
+@dataclasses.dataclass(frozen=True)
+class TransferConfig:
+    """Modal separation: modules loaded from earlier stages, and which of them do not train."""
+
+    load: dict = dataclasses.field(default_factory=dict)  # module -> earlier stage name or stage dir
+    freeze: tuple[str, ...] = ()  # modules whose parameters do not train
+
+    def check(self, p: str) -> None:
+        for m, src in self.load.items():
+            if not isinstance(src, str) or not src:
+                raise ConfigError(f"{p}.load.{m}: expected an earlier stage name or a stage directory, got {src!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectionConfig:
+    """How experience is gathered: the batch of envs, the stage's length, epsilon-greedy."""
+
+    num_envs: int = 32
+    resets_per_step: int = 0  # VecEnv reset slots per step; 0 = its default (num_envs / 8)
+    iterations: int = 1500  # vectorised env steps (each is num_envs env steps)
+    chunk_iterations: int = 250  # iterations per jitted call (host logs/checkpoints between)
+    checkpoint_every: int = 500  # iterations between checkpoints (also at the end and on Ctrl-C)
+    eps_init: float = 0.6
+    eps_min: float = 0.1
+    eps_decay: float = 1e-4  # per env step, times (eps_init - eps_min)
+
+    def check(self, p: str) -> None:
+        for key in ("num_envs", "iterations", "chunk_iterations"):
+            _positive(f"{p}.{key}", getattr(self, key))
+        for key in ("resets_per_step", "checkpoint_every", "eps_decay"):
+            _positive(f"{p}.{key}", getattr(self, key), allow_zero=True)
+        if self.resets_per_step > self.num_envs:
+            raise ConfigError(f"{p}.resets_per_step: at most num_envs ({self.num_envs}), got {self.resets_per_step}")
+        for key in ("iterations", "checkpoint_every"):
+            if getattr(self, key) % self.chunk_iterations:
+                raise ConfigError(f"{p}.{key}: must be a multiple of chunk_iterations ({self.chunk_iterations}), "
+                                  f"got {getattr(self, key)}")
+        if not 0.0 <= self.eps_min <= self.eps_init <= 1.0:
+            raise ConfigError(f"{p}.eps_init/eps_min: need 0 <= eps_min <= eps_init <= 1, got "
+                              f"eps_init={self.eps_init}, eps_min={self.eps_min}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """The dueling double DQN (Table III): updates, optimiser, targets."""
+
+    batch_size: int = 1024  # 1024 pose stage, 32 image/point stages
+    updates_per_iteration: int = 1  # gradient steps per update round
+    update_every: int = 1  # iterations between update rounds
+    learning_starts: int = 2000  # env steps stored before the first update
+    lr: float = 1e-3
+    # 'constant' (Table III) or 'linear': lr falls linearly to lr_end over the stage's
+    # gradient steps (a stabiliser for the greedy policy late in a stage; our addition)
+    lr_schedule: str = "constant"
+    lr_end: float = 1e-4
+    gamma: float = 0.9
+    n_step: int = 1  # n-step returns (1 = the paper's one-step target); see replay.py
+    double_dqn: bool = True
+    huber_delta: float = 1.0
+    max_grad_norm: float = 10.0  # 0 = no clipping
+    reward_scale: float = 0.1  # rewards are multiplied by this before learning (logs are raw)
+    target_update: str = "period"  # 'period' (hard copy) or 'polyak'
+    target_period: int = 50  # gradient steps between hard copies
+    tau: float = 0.005  # Polyak rate per gradient step
+
+    def check(self, p: str) -> None:
+        for key in ("batch_size", "updates_per_iteration", "update_every", "target_period"):
+            _positive(f"{p}.{key}", getattr(self, key))
+        for key in ("learning_starts", "max_grad_norm", "reward_scale"):
+            _positive(f"{p}.{key}", getattr(self, key), allow_zero=True)
+        if self.lr <= 0:
+            raise ConfigError(f"{p}.lr: must be > 0, got {self.lr}")
+        _one_of(f"{p}.lr_schedule", self.lr_schedule, ("constant", "linear"))
+        if not 0.0 <= self.lr_end <= self.lr:
+            raise ConfigError(f"{p}.lr_end: must be in [0, lr = {self.lr}], got {self.lr_end}")
+        _within(f"{p}.n_step", self.n_step, 1, 16)
+        _within(f"{p}.gamma", self.gamma, 0.0, 1.0, hi_open=True)
+        if self.huber_delta <= 0:
+            raise ConfigError(f"{p}.huber_delta: must be > 0, got {self.huber_delta}")
+        _one_of(f"{p}.target_update", self.target_update, ("period", "polyak"))
+        if not 0.0 < self.tau <= 1.0:
+            raise ConfigError(f"{p}.tau: must be in (0, 1], got {self.tau}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReplayConfig:
+    """The uniform replay buffer (train/replay.py)."""
+
+    buffer_size: int = 200_000  # transitions
+    buffer_dtype: str = "float16"  # storage of depth / points (pose is float32)
+
+    def check(self, p: str) -> None:
+        _positive(f"{p}.buffer_size", self.buffer_size)
+        _one_of(f"{p}.buffer_dtype", self.buffer_dtype, ("float16", "bfloat16", "float32"))
+
+
+@dataclasses.dataclass(frozen=True)
+class SelectionConfig:
+    """Greedy evaluations, the model kept, restarts, and the bar the test is read against.
+
+    With eval_every, the evaluations during training run on VALIDATION episodes (their own
+    key), and select_best makes the parameters of the best one (success rate, then mean
+    return) the stage's result: the final checkpoint (what later stages load) and the final
+    evaluation, which runs on the separate test episodes (DQN's greedy success oscillates from
+    chunk to chunk; this keeps the peak). Screening (our addition): each validation first runs
+    on `screen_episodes` separate SCREENING episodes, and the full validation runs only when
+    the screen's success rate is at least the best validation so far minus `screen_margin`.
+    Restarts (our addition): the stage trains this many times from the same start with other
+    training keys and keeps the restart best on the shared validation (run.run_restarts)."""
+
+    eval_episodes: int = 100  # at the end of the stage; 0 = none
+    eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
+    select_best: bool = False
+    screen_episodes: int = 0  # 0 = no screen: every evaluation is a full validation
+    screen_margin: float = 0.15
+    restarts: int = 1
+    success_bar: float = 0.0  # the bar for this stage, reported against the test evaluation
+
+    def check(self, p: str) -> None:
+        for key in ("eval_episodes", "eval_every", "screen_episodes"):
+            _positive(f"{p}.{key}", getattr(self, key), allow_zero=True)
+        if self.select_best and not (self.eval_every and self.eval_episodes):
+            raise ConfigError(f"{p}.select_best: needs eval_every > 0 and eval_episodes > 0 (the validation "
+                              f"evaluations it selects from), got eval_every={self.eval_every}, "
+                              f"eval_episodes={self.eval_episodes}")
+        if self.screen_episodes and not self.select_best:
+            raise ConfigError(f"{p}.screen_episodes: screens decide which validation evaluations run, so "
+                              f"they need select_best: true, got screen_episodes={self.screen_episodes}")
+        if self.screen_episodes >= self.eval_episodes > 0:
+            raise ConfigError(f"{p}.screen_episodes: a screen must be smaller than a validation "
+                              f"(eval_episodes = {self.eval_episodes}), got {self.screen_episodes}")
+        _within(f"{p}.screen_margin", self.screen_margin, 0.0, 1.0)
+        if self.restarts < 1:
+            raise ConfigError(f"{p}.restarts: must be >= 1, got {self.restarts}")
+        if self.restarts > 1 and not self.select_best:
+            raise ConfigError(f"{p}.restarts: {self.restarts} restarts need select_best: true (and eval_every > 0) "
+                              "to choose between them")
+        _within(f"{p}.success_bar", self.success_bar, 0.0, 1.0)
+
+
+SECTIONS = {"task": TaskConfig, "transfer": TransferConfig, "collection": CollectionConfig,
+            "learner": LearnerConfig, "replay": ReplayConfig, "selection": SelectionConfig}
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """One training stage (one row of Table II), in sections. Defaults are the pose stage's."""
+
+    name: str = "stage"
+    task: TaskConfig = dataclasses.field(default_factory=TaskConfig)
+    transfer: TransferConfig = dataclasses.field(default_factory=TransferConfig)
+    collection: CollectionConfig = dataclasses.field(default_factory=CollectionConfig)
+    learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
+    replay: ReplayConfig = dataclasses.field(default_factory=ReplayConfig)
+    selection: SelectionConfig = dataclasses.field(default_factory=SelectionConfig)
+    sensors: dict = dataclasses.field(default_factory=dict)  # sensor overrides (train/resolve.py)
+    net: dict = dataclasses.field(default_factory=dict)  # NetConfig overrides for this stage
+
+    def check(self, p: str) -> None:
+        """Every section's own checks (validate.validate adds those across sections and stages)."""
+        for name in SECTIONS:
+            getattr(self, name).check(f"{p}.{name}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    name: str = "curriculum"
+    seed: int = 0
+    out_dir: str = "runs"
+    net_preset: str = "cpu"
+    net: dict = dataclasses.field(default_factory=dict)
+    tensorboard: bool = True
+    stages: tuple[StageConfig, ...] = ()
+
+
+STAGE_FIELDS = {f.name: f for f in dataclasses.fields(StageConfig)}
+RUN_FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+TOP_KEYS = set(RUN_FIELDS) | {"defaults", "base"}
+# The command line's shorthand: a section key alone (`batch_size=64`) names its one section.
+SECTION_OF = {f.name: name for name, cls in SECTIONS.items() for f in dataclasses.fields(cls)}
