@@ -6,8 +6,8 @@
 # Collection: one iteration = one env step of every env, then `updates_per_iteration` gradient
 # steps of `batch_size`, so the replay ratio (samples per env step) is batch_size x
 # updates_per_iteration / num_envs. Stages 1 and 2 step 256 / 128 envs; stages 3 and 4 step 32
-# envs on the schedule that met their bars (a wider one is not yet measured there with MJX's
-# own wheel contact, the default `wheel_contact: mjx`; docs/experiments.md, 2026-12-16).
+# envs: the schedule that met their bars (a 128-env stage 3 at the same replay ratio learnt far
+# less; docs/experiments.md).
 #
 # Warm start (our choice; Table II loads only encoders): each later stage also loads the
 # `policy` module (LSTM + dueling heads) of the stage before it; the new modality's rows of its
