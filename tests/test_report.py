@@ -60,7 +60,7 @@ def fake_runs(tmp_path_factory):
     (cur / "config.yaml").write_text(yaml.safe_dump({"name": "curriculum", "stages": [nest_stage(s) for s in stages]}))
     for i, st in enumerate(stages):
         _write_stage(cur / st["name"], _curve(700, -450, 1300, 250, i))
-    (cur / "stage1_pose" / "eval_final.json").write_text(json.dumps({"summary": {"success_rate": 0.97,
+    (cur / "stage1_pose" / "eval_final.json").write_text(json.dumps({"metrics": {"success_rate": 0.97,
                                                                                  "episodes": 100}}))
     other = root / "encoder-20260101-000000"
     other.mkdir()

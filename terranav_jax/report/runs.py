@@ -96,7 +96,7 @@ def read_run(path, label: str | None = None) -> Run:
             load=dict(st.transfer.load), dir=sf.dir,
             returns=_floats(episodes, "episode_return"), episode_iterations=_floats(episodes, "iteration", 0.0),
             log_iterations=it[ok], log_wall_s=wall[ok], wall_s=wall_s,
-            eval_final=(ev or {}).get("summary") if ev else (done or {}).get("eval"),
+            eval_final=ev.get("metrics") if ev else (done or {}).get("eval"),
             has_checkpoint=sf.has_checkpoint, selected=(done or {}).get("selected")))
     return run
 

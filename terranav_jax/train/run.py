@@ -9,7 +9,8 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
   <stage>/evals.csv           one row per greedy evaluation (split: val during training, screen for
                               screen_episodes, test at the end)
   <stage>/best/               select_best: the best validation parameters so far (orbax) + best.json
-  <stage>/eval_final.json     the final greedy evaluation (summary + per-episode records)
+  <stage>/eval_final.json     the final greedy evaluation on the test episodes, in the evaluate
+                              CLI's layout (metadata, `metrics`, per-episode `records`)
   <stage>/done.json           written when the stage is complete (resume skips it)
   <stage>/tb/                 TensorBoard events (tensorboardX), step = iteration
   <stage>/checkpoints/<it>/   orbax checkpoints (see checkpoint.py)
@@ -270,8 +271,12 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         result["eval_s"] = time.time() - t_eval
         result["success_bar"] = sel.success_bar
         result["passed_bar"] = bool(summary["success_rate"] >= sel.success_bar)
-        files.write_json(stage_dir / "eval_final.json",
-                         {"summary": summary, "records": {k: v.tolist() for k, v in recs.items()}})
+        # the evaluate CLI's JSON layout (its metadata keys, `metrics`, `records`)
+        files.write_json(stage_dir / "eval_final.json", {
+            "scenario": stage.task.scenario, "protocol": "random", "seed": None, "split": "test",
+            "episodes": int(sel.eval_episodes), "policy": "greedy", "stage": stage.name,
+            "modalities": list(stage.task.modalities), "control_dt": float(trainer.env.config.control_dt),
+            "metrics": summary, "records": {k: v.tolist() for k, v in recs.items()}})
     result["wall_s"] = wall_before + time.time() - t_start
     files.write_json(stage_dir / "done.json", result)
     logger.close()

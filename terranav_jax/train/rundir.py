@@ -189,7 +189,8 @@ class StageFolder:
         return self._json("done.json")
 
     def final_evaluation(self) -> dict | None:
-        """eval_final.json: {summary (metrics.episode_metrics), records (per test episode)}."""
+        """eval_final.json: the test evaluation in the evaluate CLI's layout (metadata, `metrics`
+        = metrics.episode_metrics, per-episode `records`)."""
         return self._json("eval_final.json")
 
     def best(self) -> dict | None:
