@@ -43,7 +43,7 @@ from terranav_jax.train.keys import eval_key, restart_key, screen_key, validatio
 from terranav_jax.train.logs import StageLogger, describe
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir,
                                        stage_directory, stage_record)
-from terranav_jax.train.selection import BestParams, should_validate
+from terranav_jax.train.selection import BestParams, best_restart, should_validate
 
 
 # ---------------------------------------------------------------- Ctrl-C
@@ -309,9 +309,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
         results.append(files.read_json(done))  # as a resumed run reads it (NaN -> null)
         if stop.requested:
             return {"stage": stage.name, "interrupted": True, "restart": r}
-    score = [(res["selected"]["success_rate"], res["selected"]["avg_episode_reward"], -r)
-             for r, res in enumerate(results)]
-    best = max(range(len(results)), key=lambda r: score[r])
+    best = best_restart(results)
     stage_dir = stage_directory(run_dir, stage)
     for item in stage_directory(run_dir, stage, best).iterdir():
         if item.name == "done.json":

@@ -58,3 +58,12 @@ class BestParams:
 
     def restore(self, like):
         return checkpoint.restore_tree(self.dir, like)
+
+
+def best_restart(results: list[dict]) -> int:
+    """The restart kept among a stage's restarts (their done.json records): the best selected
+    parameters on the shared validation episodes, in BestParams' order (success rate, then mean
+    return), the lower index on a tie."""
+    score = [(res["selected"]["success_rate"], res["selected"]["avg_episode_reward"], -r)
+             for r, res in enumerate(results)]
+    return max(range(len(results)), key=lambda r: score[r])
