@@ -578,6 +578,24 @@ def test_sections_compose_by_base_and_overrides_take_the_shorthand(tmp_path):
         load_config(tmp_path / "missing.yaml", check_sources=False)
 
 
+def test_a_run_folder_from_before_the_sections_still_reads(tmp_path):
+    """A run's config.yaml written before the config had sections (every stage key alone) is
+    read by the one run-folder reader as the same config in sections: old runs evaluate,
+    report and resume."""
+    from terranav_jax.train.rundir import open_run
+
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump({"name": "old", "net_preset": "cpu", "stages": [
+        {"name": "s", "scenario": "flat_obstacle", "modalities": ["pose", "image"], "reward": "R2",
+         "load": {"pose": "runs/x/stage1_pose"}, "freeze": ["pose"], "num_envs": 16, "batch_size": 32,
+         "gamma": 0.95, "buffer_size": 5000, "eval_every": 50, "sensors": {}, "net": {}}]}))
+    (st,) = open_run(tmp_path).config.stages
+    assert (st.task.scenario, st.task.reward, st.transfer.freeze, st.collection.num_envs) == \
+        ("flat_obstacle", "R2", ("pose",), 16)
+    assert (st.learner.batch_size, st.learner.gamma, st.replay.buffer_size, st.selection.eval_every) == \
+        (32, 0.95, 5000, 50)
+    assert st.transfer.load == {"pose": "runs/x/stage1_pose"}
+
+
 def test_stage_files_are_the_curriculums_stages():
     """configs/stage*.yaml take their stage from the curriculum by `base:` (only the sources of
     `transfer.load` differ), so running a stage alone trains it with the curriculum's settings."""

@@ -51,7 +51,7 @@ def read_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
     """The one reader of a run folder's config.yaml (train --resume, evaluate, export, report):
     the resolved config, type-checked (not validated: a finished run's sources may be gone),
     with `overrides` (key=value) applied. Errors are one ConfigError line naming the file."""
-    from terranav_jax.train.config import apply_overrides, build_config
+    from terranav_jax.train.config import apply_overrides, build_config, nest_stage
 
     path = Path(run_dir) / "config.yaml"
     if not path.exists():
@@ -60,6 +60,9 @@ def read_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
         data = files.read_yaml(path)
     except files.RunFileError as e:
         raise ConfigError(str(e)) from None
+    if isinstance(data, dict) and isinstance(data.get("stages"), list):
+        # a run written before the config had sections names each stage key alone: nest them
+        data = {**data, "stages": [nest_stage(s) if isinstance(s, dict) else s for s in data["stages"]]}
     try:
         return build_config(apply_overrides(data, overrides or []))
     except ConfigError as e:
