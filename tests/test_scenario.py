@@ -42,4 +42,4 @@ def test_unknown_scenario_name_and_bad_override():
     with pytest.raises(ScenarioError, match="max_steps"):
         make_env("flat_open", overrides={"max_steps": -3})
     env = make_env("flat_open", overrides={"max_steps": 50})
-    assert int(env.params.max_steps) == 50
+    assert int(env.nominal_params.max_steps) == 50

@@ -106,6 +106,9 @@ class Scenario:
     placement: Placement = Placement()
     start_goal: StartGoal = StartGoal()
     max_steps: int = 400
+    # Not a YAML key: the members (weight, low, high) of a distribution (env/distribution.py);
+    # empty for a single scene.
+    variants: tuple = ()
 
 
 # ---------------------------------------------------------------- validation
@@ -142,7 +145,7 @@ def _check_scalar(key: str, value, kind=float, low=None, high=None):
 def _build(cls, data, prefix: str):
     if not isinstance(data, dict):
         raise ScenarioError(f"{prefix or 'scenario'}: expected a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "variants"}
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for key, value in data.items():
@@ -261,8 +264,15 @@ def set_nested(data: dict, path: tuple[str, ...], value) -> dict:
     return data
 
 
-def load_scenario(name_or_path: str | Path, overrides: dict | None = None, **world) -> Scenario:
-    """A shipped scenario name (see configs/scenarios) or a YAML path, plus {dotted.key: value}."""
+def load_scenario(name_or_path: str | Path, overrides: dict | None = None, nested: bool = True,
+                  **world) -> Scenario:
+    """A shipped scenario name (see configs/scenarios) or a YAML path, plus {dotted.key: value}.
+
+    The file may describe a distribution (ranges of any number, a choice of modes, or a
+    weighted mixture of scenarios: env/distribution.py); ``nested=False`` refuses a mixture
+    (a mixture's members)."""
+    from terranav_jax.env import distribution
+
     path = Path(name_or_path)
     if path.suffix not in (".yaml", ".yml"):
         path = SCENARIO_DIR / f"{name_or_path}.yaml"
@@ -276,10 +286,15 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None, **wor
     if not isinstance(data, dict):
         raise ScenarioError(f"{path}: top level must be a mapping")
     data.setdefault("name", path.stem)
-    for key, value in (overrides or {}).items():
-        set_nested(data, tuple(key.split(".")) if isinstance(key, str) else key, value)
     try:
-        return from_dict(data, **world)
+        if "mixture" in data:
+            if not nested:
+                raise ScenarioError("mixture: a mixture's member may not be a mixture itself")
+            load = lambda ref, ovr, nested: load_scenario(ref, ovr, nested, **world)  # noqa: E731
+            return distribution.mixture_scenario(path, data, dict(overrides or {}), load, **world)
+        for key, value in (overrides or {}).items():
+            set_nested(data, tuple(key.split(".")) if isinstance(key, str) else key, value)
+        return distribution.ranged_scenario(data, **world)
     except ScenarioError as e:
         raise ScenarioError(f"{path.name}: {e}") from None
 

@@ -24,13 +24,15 @@ from mujoco import mjx
 from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
-from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
+from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
+from terranav_jax.env.scenario import Scenario, ScenarioParams
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import BOX, height_at
 
 HISTORY = 10  # frames kept so that t-9, t-6, t-3, t can be read (eq. 5)
 FRAME_LAGS = (9, 6, 3, 0)  # earliest first, newest last
 CHASSIS_BOTTOM = -vehicle.CHASSIS_HALF[2]
+SCENE_STREAM = 0x5CE4E  # fold_in data of the key that draws an episode's scene from a distribution
 ANALYTIC_RANGE = 10.0  # d_obs reads this when no solid is near (like a depth camera's max range)
 
 
@@ -148,7 +150,9 @@ class UGVEnv:
     def __init__(self, scenario: Scenario, config: EnvConfig = EnvConfig()):
         self.scenario = scenario
         self.config = config
-        self.params: ScenarioParams = to_params(scenario)
+        # the scenario's distribution of scenes as arrays (one member, low == high, for a plain
+        # scenario); reset draws each episode's ScenarioParams from it (env/distribution.py)
+        self.params: ScenarioSpace = to_space(scenario)
         self.mj_model = vehicle.load_model(config.model)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         with contact.wheel_contact(config.wheel_contact):  # sizes the contacts (env/contact.py)
@@ -179,8 +183,20 @@ class UGVEnv:
         return ("pose",) + sensed
 
     # ------------------------------------------------------------ reset
-    def reset(self, key, params: ScenarioParams | None = None) -> State:
+    @property
+    def nominal_params(self) -> ScenarioParams:
+        """One episode's ScenarioParams of the scenario's first member (shapes, placeholders)."""
+        return nominal_params(self.params)
+
+    def reset(self, key, params: ScenarioSpace | ScenarioParams | None = None) -> State:
+        """A fresh episode of `key`: its scene drawn from `params` (default: the env's
+        ScenarioSpace), or exactly the scene of a ScenarioParams."""
         params = self.params if params is None else params
+        if isinstance(params, ScenarioSpace) and self.scenario.variants:
+            # a stream of its own, so that split(key) below stays the world's
+            params = sample_params(jax.random.fold_in(key, SCENE_STREAM), params)
+        elif isinstance(params, ScenarioSpace):  # one scene: its params as they are (no arithmetic)
+            params = nominal_params(params)
         k_world, k_next = jax.random.split(key)
         world = generate(k_world, params, self.config.model, self.scenario.roughness.scales)
         x, y, yaw = world.start[0], world.start[1], world.start[2]
@@ -292,7 +308,7 @@ class UGVEnv:
         (its reward, done and metrics are those of the finished step)."""
         new = self.transition(state, action)
         if self.config.auto_reset:
-            fresh = self.reset(new.info["key"], new.info["params"])
+            fresh = self.reset(new.info["key"])
             fresh = fresh.replace(metrics=new.metrics, reward=new.reward, done=new.done)
             new = jax.tree.map(lambda a, b: jnp.where(new.done, a, b), fresh, new)
         return new

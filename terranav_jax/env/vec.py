@@ -84,7 +84,7 @@ class VecEnv:
         state = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
         info = dict(state.info)
         info["params"] = jax.tree.map(lambda p: jnp.broadcast_to(p, (self.num_envs,) + jnp.shape(p)),
-                                      self.env.params)
+                                      self.env.nominal_params)
         info["pending"] = jnp.ones((self.num_envs,), bool)
         return VecState(env=state.replace(info=info), pool=self._empty_pool(k_pool))
 
