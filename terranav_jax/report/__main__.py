@@ -20,6 +20,8 @@ def main(argv=None) -> int:
     p.add_argument("--episodes-v", type=int, default=None, help="episodes per Table V evaluation (default: "
                    "the paper's: 100, 100, 10)")
     p.add_argument("--episodes-vii", type=int, default=10, help="episodes per test scene (default %(default)s)")
+    p.add_argument("--episodes-heldout", type=int, default=100, help="episodes per scene for each run's final "
+                   "stage on (a)-(e) and the held-out scenes (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default %(default)s)")
     p.add_argument("--baselines", default="straight", help="comma list of no-network policies to evaluate with "
                    "--evaluate: straight, random, or none (default %(default)s)")
@@ -36,7 +38,7 @@ def main(argv=None) -> int:
     try:
         out = build_report(args.inputs, args.out, window=args.window or M.WINDOW, evaluate=args.evaluate,
                            episodes_v=args.episodes_v, episodes_vii=args.episodes_vii, seed=args.seed,
-                           baselines=baselines, video=not args.no_video)
+                           episodes_heldout=args.episodes_heldout, baselines=baselines, video=not args.no_video)
     except ValueError as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2

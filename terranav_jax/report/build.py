@@ -11,6 +11,7 @@ import numpy as np
 
 from terranav_jax import metrics as M
 from terranav_jax.report import figures as F
+from terranav_jax.report.generalisation import section_generalisation
 from terranav_jax.report import tables as T
 from terranav_jax.report.runs import Evaluation, Run, collect
 from terranav_jax.report.sections import (section_iv, section_v, section_vi, section_vii, table_vii_stages,
@@ -102,7 +103,7 @@ def render_video(evals: list[Evaluation], path: Path, frames: int = 40) -> tuple
 # ---------------------------------------------------------------- evaluation on demand
 def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = None, episodes_vii: int = 10,
                     seed: int = 0, baselines=("straight",), overrides: dict | None = None,
-                    force: bool = False, log=print) -> list[Evaluation]:
+                    force: bool = False, episodes_heldout: int = 100, log=print) -> list[Evaluation]:
     """Evaluates every stage checkpoint (and the baselines) that a table needs; writes JSONs
     to out_dir/evaluations (skipping those already there unless `force`).
 
@@ -110,7 +111,8 @@ def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = Non
     the stage's own reward. Table VII: each Table VII network (one stage per row, chosen by
     `table_vii_stages`; a labelled run's own networks too) and each baseline on the five
     test scenes with `fixed_seed` (so all meet the same worlds), under the full reward R with
-    r_goal 1000."""
+    r_goal 1000. Generalisation: each run's final stage on the test scenes and the held-out
+    scenes, `episodes_heldout` fixed_seed episodes each, under R."""
     from terranav_jax import evaluate as E
     from terranav_jax.report.runs import read_evaluation
 
@@ -135,6 +137,11 @@ def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = Non
     for st in table_vii_stages(runs).values():  # one stage per Table VII row, across all runs
         for scene in T.TEST_SCENES:
             jobs.append((f"{st.run.label}-{st.name}", st, scene, "fixed_seed", episodes_vii, "R"))
+    for run in runs:  # generalisation: the final model on (a)-(e) and on the held-out scenes
+        st = run.final
+        if st is not None and st.has_checkpoint and st.variant in T.TABLE_VII:
+            for scene in list(T.TEST_SCENES) + T.heldout_scenes():
+                jobs.append((f"{run.label}-{st.name}", st, scene, "fixed_seed", episodes_heldout, "R"))
     for b in baselines:
         for scene in T.TEST_SCENES:
             jobs.append((f"baseline-{b}", b, scene, "fixed_seed", episodes_vii, "R"))
@@ -170,6 +177,7 @@ def run_evaluations(runs: list[Run], out_dir: Path, episodes_v: int | None = Non
 # ---------------------------------------------------------------- the report
 def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: bool = False,
                  episodes_v: int | None = None, episodes_vii: int = 10, seed: int = 0, baselines=("straight",),
+                 episodes_heldout: int = 100,
                  eval_overrides: dict | None = None, video: bool = True, video_frames: int = 40, log=print) -> dict:
     """Writes out_dir/REPORT.md and its figures; returns {"report": path, "figures": {...}, ...}."""
     out_dir = Path(out_dir)
@@ -177,13 +185,14 @@ def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: b
     runs, evals, problems = collect(inputs)
     if evaluate:
         evals = evals + run_evaluations(runs, out_dir, episodes_v, episodes_vii, seed, baselines, eval_overrides,
-                                        log=log)
+                                        episodes_heldout=episodes_heldout, log=log)
     figs = {k: out_dir / v for k, v in FIGURES.items()}
 
     md_iv, curves_iv = section_iv(runs, window)
     md_v = section_v(runs, evals)
     md_vi, curves_vi = section_vi(runs, window)
     md_vii, md_vii_scenes, _ = section_vii(evals)
+    md_gen = section_generalisation(evals)
 
     F.plot_action_space(figs["fig4"])
     F.plot_reward_curves(curves_iv, figs["fig6"], "Fig. 6: reward curves, non-separated vs separated training "
@@ -234,6 +243,7 @@ def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: b
               f"![Fig. 7]({FIGURES['fig7']})", "",
               "## Table VII: test scenes (a)-(e), pooled over the scenes", "", md_vii, "",
               "Per scene (ours):", "", md_vii_scenes, "",
+              "## Generalisation: held-out scenes", "", md_gen, "",
               "## Fig. 4: lattice action space", "", f"![Fig. 4]({FIGURES['fig4']})", "",
               "## Fig. 8: trajectories", "",
               "Episode 0 of every policy evaluated on a scene with the same protocol and seed (hence the same "

@@ -64,6 +64,16 @@ TEST_SCENES = {
     "test_d_pits_obstacles": "(d) pits + obstacles",
     "test_e_novel_pits": "(e) novel pits",
 }
+HELDOUT_PREFIX = "heldout_"  # configs/scenarios/heldout_*.yaml: the generalisation suite (never trained on)
+
+
+def heldout_scenes() -> list[str]:
+    """The shipped held-out scenes, by name."""
+    from terranav_jax.env import shipped_scenarios
+
+    return [n for n in shipped_scenarios() if n.startswith(HELDOUT_PREFIX)]
+
+
 NETWORK_TITLES = {
     "pose": "Pose", "pose_image": "Pose+Image", "pose_point": "Pose+Point", "pose_image_point": "Pose+Image+Point",
     "difenet_no_lstm": "DifeNet (without LSTM)", "vgg16": "VGG16", "resnet18": "ResNet18", "resnet50": "ResNet50",
