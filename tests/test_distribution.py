@@ -94,10 +94,11 @@ def test_reset_draws_each_episode_from_the_distribution(tmp_path):
     """A plain scenario's episodes are those of its own params (to float rounding: the two
     programs fuse differently); a mixture's worlds follow the member drawn for their key."""
     env = make_env("flat_obstacle")
+    assert env.params is env.nominal_params  # a plain scenario's params as they are
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
     reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))
-    a = reset(keys, env.params)
-    b = reset(keys, env.nominal_params)
+    a = reset(keys, to_space(env.scenario))  # the one-member space draws exactly those params
+    b = reset(keys, env.params)
     chex.assert_trees_all_close(a.info["world"], b.info["world"], atol=1e-5, rtol=0)
     chex.assert_trees_all_close(a.data.qpos, b.data.qpos, atol=1e-5, rtol=0)
     path = _write(tmp_path, "mix.yaml", "mixture:\n  - {scenario: flat_obstacle}\n"

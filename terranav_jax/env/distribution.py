@@ -29,7 +29,8 @@ In arrays
 `ScenarioSpace` holds every member's low and high `ScenarioParams` (a leading member axis)
 and the normalised weights; `sample_params(key, space)` draws one episode's ScenarioParams.
 A plain scenario is the space of one member with low == high, which samples to exactly its own
-params, so its episodes do not change. The `Scenario` of a distribution (``env.scenario``) is
+params; `UGVEnv` keeps a plain scenario's ScenarioParams as they are (`env.params`), so its
+programs, and their float rounding, stay those of a scenario without a distribution. The `Scenario` of a distribution (``env.scenario``) is
 its first member's low end with the distribution's name and description, the largest
 max_steps of any episode, and ``variants``: the members as (weight, low, high).
 """

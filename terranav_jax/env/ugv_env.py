@@ -25,7 +25,7 @@ from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
-from terranav_jax.env.scenario import Scenario, ScenarioParams
+from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import BOX, height_at
 
@@ -150,9 +150,10 @@ class UGVEnv:
     def __init__(self, scenario: Scenario, config: EnvConfig = EnvConfig()):
         self.scenario = scenario
         self.config = config
-        # the scenario's distribution of scenes as arrays (one member, low == high, for a plain
-        # scenario); reset draws each episode's ScenarioParams from it (env/distribution.py)
-        self.params: ScenarioSpace = to_space(scenario)
+        # A plain scenario's numbers as arrays, or a distribution's (env/distribution.py), from
+        # which reset draws each episode's ScenarioParams. A plain scenario keeps its
+        # ScenarioParams as they are, so its programs (and their float rounding) do not change.
+        self.params: ScenarioParams | ScenarioSpace = to_space(scenario) if scenario.variants else to_params(scenario)
         self.mj_model = vehicle.load_model(config.model)
         self.mjx_model = mjx.put_model(self.mj_model, impl="jax")
         with contact.wheel_contact(config.wheel_contact):  # sizes the contacts (env/contact.py)
@@ -186,17 +187,14 @@ class UGVEnv:
     @property
     def nominal_params(self) -> ScenarioParams:
         """One episode's ScenarioParams of the scenario's first member (shapes, placeholders)."""
-        return nominal_params(self.params)
+        return nominal_params(self.params) if isinstance(self.params, ScenarioSpace) else self.params
 
     def reset(self, key, params: ScenarioSpace | ScenarioParams | None = None) -> State:
-        """A fresh episode of `key`: its scene drawn from `params` (default: the env's
-        ScenarioSpace), or exactly the scene of a ScenarioParams."""
+        """A fresh episode of `key`: exactly the scene of a ScenarioParams, or one drawn from a
+        ScenarioSpace (default: the env's `params`)."""
         params = self.params if params is None else params
-        if isinstance(params, ScenarioSpace) and self.scenario.variants:
-            # a stream of its own, so that split(key) below stays the world's
+        if isinstance(params, ScenarioSpace):  # a stream of its own: split(key) below stays the world's
             params = sample_params(jax.random.fold_in(key, SCENE_STREAM), params)
-        elif isinstance(params, ScenarioSpace):  # one scene: its params as they are (no arithmetic)
-            params = nominal_params(params)
         k_world, k_next = jax.random.split(key)
         world = generate(k_world, params, self.config.model, self.scenario.roughness.scales)
         x, y, yaw = world.start[0], world.start[1], world.start[2]
