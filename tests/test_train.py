@@ -621,7 +621,7 @@ def test_shipped_sensor_configs_validate():
 
     if not hasattr(sensors, "make_sense_fn"):
         pytest.skip("terranav_jax.env.sensors has no make_sense_fn yet: the env cannot sense")
-    for name in ("curriculum", "stage2_image", "stage3_point", "stage4_full", "nonseparated"):
+    for name in ("curriculum", "stage2_image", "stage3_point", "stage4_full", "stage5_mixed", "nonseparated"):
         load_config(CONFIG_DIR / f"{name}.yaml", check_sources=False)
     cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False)
     assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
@@ -632,6 +632,9 @@ def test_shipped_sensor_configs_validate():
                                   "policy": "stage2_image"}  # policy: the curriculum's warm start
     assert [s.transfer.load.get("policy") for s in cfg.stages] == [None, "stage1_pose", "stage1_pose", "stage2_image"]
     assert [s.learner.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
+    (five,) = load_config(CONFIG_DIR / "stage5_mixed.yaml", check_sources=False).stages  # stage 4 on a mixture
+    assert (five.task.scenario, five.task.reward, five.transfer.freeze) == ("train_mixed", "R", ("pose", "image", "point"))
+    assert five.learner.gamma == cfg.stages[3].learner.gamma and five.learner.lr == 3e-4
     # the sensors are sized for the network (cpu preset: 50 x 50 depth, 64 points)
     from terranav_jax.train.dqn import stage_env_config
 

@@ -1,0 +1,26 @@
+# A fifth stage (not in the default curriculum): the full network (Pose + Image + Point, R) over
+# a distribution of scenes, configs/scenarios/train_mixed.yaml (rugged_obstacle and five
+# variations, drawn per episode), from a stage-4 result (by default the shipped model's).
+# Measured against the stage 4 it starts from (docs/experiments.md, 2026-12-17 evening): it
+# gains on scattered obstacles and loses on pits, (a)-(e) pooled 0.83 against 0.86, so the
+# default curriculum ends at stage 4.
+#   python -m terranav_jax.train --config configs/stage5_mixed.yaml [load.policy=runs/<run>/stage4_full ...]
+name: stage5_mixed
+seed: 0
+net_preset: cpu
+stages:
+  - name: stage5_mixed
+    base: curriculum.yaml#stage4_full   # stage 4's learner, collection and selection, except:
+    task: {scenario: train_mixed}
+    transfer:
+      load:
+        pose: models/curriculum-cpu/stage4_full
+        image: models/curriculum-cpu/stage4_full
+        point: models/curriculum-cpu/stage4_full
+        policy: models/curriculum-cpu/stage4_full
+      freeze: [pose, image, point]    # as in stage 4: only the policy (LSTM + dueling heads) trains
+    collection:
+      iterations: 3000                # 96k env steps
+      eps_init: 0.3                   # starts from a trained policy, not from scratch
+    learner: {lr: 3.0e-4}             # fine-tuning (lr 1e-3 gave the same validation)
+    selection: {restarts: 1, eval_every: 250, success_bar: 0.85}
