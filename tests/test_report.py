@@ -238,7 +238,7 @@ def test_generalisation_section_reads_heldout_and_test_scenes(tmp_path):
     held = heldout_scenes()
     assert len(held) >= 5 and all(h not in TEST_SCENES for h in held)
 
-    def ev(scene, successes, stage="stage5_mixed", protocol="fixed_seed"):
+    def ev(scene, successes, stage="stage5_mixed", protocol="fixed_seed", run="mixed"):
         n = 10
         flags = {k: [False] * n for k in ("overturn", "collision", "timeout", "out_of_bounds", "blowup")}
         flags["timeout"] = [i >= successes for i in range(n)]
@@ -247,7 +247,8 @@ def test_generalisation_section_reads_heldout_and_test_scenes(tmp_path):
         from terranav_jax import metrics as M
 
         return Evaluation(tmp_path / f"{stage}-{scene}.json", {
-            "variant": "pose_image_point", "stage": stage, "scenario": scene, "protocol": protocol, "seed": 0,
+            "variant": "pose_image_point", "stage": stage, "run_name": run, "scenario": scene, "protocol": protocol,
+            "seed": 0,
             "records": rec, "metrics": M.episode_metrics(rec)})
 
     evs = [ev(s, 9) for s in TEST_SCENES] + [ev(h, 8 if i else 6) for i, h in enumerate(held)]
@@ -255,7 +256,7 @@ def test_generalisation_section_reads_heldout_and_test_scenes(tmp_path):
     md = section_generalisation(evs)
     rows = [ln for ln in md.splitlines() if ln.startswith("| Pose+Image+Point")]
     first = rows[0].split(" | ")
-    assert "`stage5_mixed`" in first[0] and first[1] == "0.90 (5 scenes)"
+    assert "`mixed/stage5_mixed`" in first[0] and first[1] == "0.90 (5 scenes)"
     assert first[2] == "0.60 **below bar**" and first[3] == "0.80 **below bar**"
     assert first[2 + len(held)] == f"{(6 + 8 * (len(held) - 1)) / (10 * len(held)):.2f}"
     assert not any("stage4_full" in r for r in rows)  # no held-out evaluation: no row

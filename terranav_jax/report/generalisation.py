@@ -19,8 +19,8 @@ COLUMNS = {"success_rate": "success", "collision_rate": "collision", "overturn_r
 
 def _who(ev: Evaluation) -> str:
     title = T.NETWORK_TITLES.get(ev.variant, ev.variant)
-    stage = ev.data.get("stage")
-    return f"{title} (`{stage}`)" if stage else title
+    where = "/".join(str(x) for x in (ev.data.get("run_name"), ev.data.get("stage")) if x)
+    return f"{title} (`{where}`)" if where else title
 
 
 def _pooled(per_scene: dict[str, Evaluation]) -> dict:
