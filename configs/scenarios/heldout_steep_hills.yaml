@@ -1,5 +1,6 @@
-# Held-out (slope): hills twice as high as training's slopes (0.8-1.2 m over 2.5-4 m radius
-# against 0.3-0.7 m over 3-6 m), steep enough that some must be driven around.
+# Held-out (slope): hills of 0.8-1.2 m over 2.5-4 m radius, against 0.3-0.7 m over 3-6 m in
+# the curriculum and 0.6-0.9 m over 3-5 m in train_mixed's slope member; steep enough that
+# some must be driven around.
 description: steep hills across the way (held out)
 roughness: {amplitude: 0.12, scales: [8.0, 3.0, 1.2]}
 slopes: {count: [3, 5], radius: [2.5, 4.0], height: [0.8, 1.2], sharpness: 0.0}
