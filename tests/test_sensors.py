@@ -5,6 +5,7 @@ Oracle: `terranav_jax.env.sensors.oracle.mujoco_world` builds the native model o
 bodyexclude, wheel geoms moved to geom group 3 and left out by geomgroup).
 """
 
+import dataclasses
 import functools
 
 import chex
@@ -35,6 +36,7 @@ from terranav_jax.env.sensors import (
     z_depth,
 )
 from terranav_jax.env.sensors import oracle
+from terranav_jax.env.sensors.collision import collision_camera, reads_band_of
 from terranav_jax.env.sensors import outliers as SOR
 from terranav_jax.env.sensors import points as PT
 from terranav_jax.env.sensors import sampling as SMP
@@ -507,18 +509,60 @@ def test_rgb_image():
     assert rgb[~sky].std(axis=0).max() > 0.02  # shading varies over the surfaces
 
 
+def _renders(cfg, *args):
+    """How many ray-cast images (depth camera, collision band, point map) `sense` builds."""
+    return str(jax.make_jaxpr(lambda *a: sense(cfg, *a))(*args)).count("custom_vmap")
+
+
 def test_sense_pays_only_for_enabled_modalities():
     hf, obs, pos, R = random_world(jax.random.PRNGKey(2))
     key = jax.random.PRNGKey(0)
     laser_only = SensorConfig.make(("laser",))
     out = sense_j(laser_only, hf, obs, pos, R, key)
-    assert set(out) == {"laser"}
-    jaxpr = str(jax.make_jaxpr(lambda *a: sense(laser_only, *a))(hf, obs, pos, R, key))
-    assert "custom_vmap" not in jaxpr  # neither camera nor point cloud was built
+    assert set(out) == {"laser", "d_obs"}  # d_obs: the collision camera's band, always
+    assert _renders(laser_only, hf, obs, pos, R, key) == 1  # the band alone: no image, no point cloud
     both = SensorConfig.make(("depth", "points"))
     assert set(sense_j(both, hf, obs, pos, R, key)) == {"depth", "d_obs", "points", "points_mask"}
+    # a 100 x 100 observation camera is not the collision camera: the band is rendered on its own
+    assert _renders(both, hf, obs, pos, R, key) == 3
+    # the cpu preset's 50 x 50 camera is: d_obs is read from its image, which is rendered once
+    cpu = dataclasses.replace(both, depth=dataclasses.replace(both.depth, height=50, width=50))
+    assert reads_band_of(cpu.depth, cpu.collision) and _renders(cpu, hf, obs, pos, R, key) == 2
     with pytest.raises(ValueError):
         SensorConfig.make(("sonar",))
+
+
+def test_collision_band_is_one_rule_for_every_modality():
+    """d_obs is the same reading whatever a stage observes (the collision camera's band), and it
+    is mj_ray's band minimum."""
+    seeds = (61, 62, 63, 64, 65, 66)
+    worlds = _worlds(seeds, tilt=20.0)
+    key = jax.random.PRNGKey(0)
+    keys = jax.random.split(key, len(seeds))
+    col = collision_camera(KINDS)
+    chex.assert_shape(pixel_rays(col), (band_rows(dataclasses.replace(col, rows=0)), 50, 3))
+    assert col.rows == band_rows(col) == 28
+    cpu = SensorConfig.make(("depth",))
+    cpu = dataclasses.replace(cpu, depth=dataclasses.replace(cpu.depth, height=50, width=50))
+    readings = {}
+    for name, cfg in (("pose", SensorConfig.make(())), ("points", SensorConfig.make(("points",))),
+                      ("laser", SensorConfig.make(("laser",))), ("rgb", SensorConfig.make(("rgb",))),
+                      ("paper depth", SensorConfig.make(("depth",))), ("cpu depth", cpu)):
+        out = jax.jit(jax.vmap(lambda *a, c=cfg: sense(c, *a)))(*worlds, keys)
+        readings[name] = np.asarray(out["d_obs"])
+        if name == "cpu depth":  # read from the observation image, exactly
+            np.testing.assert_array_equal(readings[name], np.asarray(obstacle_distance(out["depth"], cfg.depth)))
+    for name, d in readings.items():  # every stage without the cpu camera renders the same band
+        if name != "cpu depth":
+            np.testing.assert_allclose(d, readings["pose"], atol=1e-5, err_msg=name)
+    for i in range(len(seeds)):  # both are mj_ray's band minimum; the whole 50 x 50 image's
+        m, d = oracle.mujoco_world(*_at(worlds, i))  # corner pixels can sit a few cm off under tilt
+        ref = float(oracle.mujoco_depth(col, m, d).min())  # (its azimuth planes span the whole image)
+        assert abs(readings["pose"][i] - ref) <= float(TOL(ref)), (i, readings["pose"][i], ref)
+        assert abs(readings["cpu depth"][i] - ref) <= 0.05, (i, readings["cpu depth"][i], ref)
+    assert (readings["pose"] < 5.0).all() and (readings["pose"] < 0.8).any()  # the worlds are not trivial
+    with pytest.raises(ValueError, match="rows"):
+        DepthConfig(height=50, width=50, rows=51)
 
 
 def test_sense_vmapped_shapes_and_no_retrace():

@@ -12,7 +12,7 @@ from terranav_jax.env import load_scenario, shipped_scenarios
 from terranav_jax.env.model import ModelSpec
 from terranav_jax.env.scenario import to_params
 from terranav_jax.env.terrain import PITS, generate
-from terranav_jax.env.ugv_env import solid_distance
+from terranav_jax.env.world import solid_distance
 from terranav_jax.env.world import height_at
 
 SPEC = ModelSpec()

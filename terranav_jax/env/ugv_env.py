@@ -27,13 +27,12 @@ from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
 from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
 from terranav_jax.env.terrain import World, generate
-from terranav_jax.env.world import BOX, height_at
+from terranav_jax.env.world import height_at
 
 HISTORY = 10  # frames kept so that t-9, t-6, t-3, t can be read (eq. 5)
 FRAME_LAGS = (9, 6, 3, 0)  # earliest first, newest last
 CHASSIS_BOTTOM = -vehicle.CHASSIS_HALF[2]
 SCENE_STREAM = 0x5CE4E  # fold_in data of the key that draws an episode's scene from a distribution
-ANALYTIC_RANGE = 10.0  # d_obs reads this when no solid is near (like a depth camera's max range)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +68,8 @@ class EnvConfig:
     # (one exact closest-point contact per wheel, env/contact.py: faster; stage 3 learnt worse)
     wheel_contact: str = "mjx"
     # A terranav_jax.env.sensors.SensorConfig (e.g. SensorConfig.make(("depth", "points"))),
-    # or None for pose only: only the enabled modalities are computed and observed.
+    # or None for pose only: only the enabled modalities are computed and observed (and d_obs, by
+    # the collision camera, whatever the modalities: sensors/collision.py).
     sensors: Any = None
 
     @property
@@ -132,18 +132,6 @@ def body_rates(qpos, qvel):
     return (quat_to_mat(qpos[3:7]).T @ qvel[:3])[0], qvel[5]
 
 
-def solid_distance(obstacles, point):
-    """2-D distance from `point` (x, y) to each obstacle's side surface (negative inside)."""
-    d = point[None, :] - obstacles.pos[:, :2]
-    c, s = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)
-    local = jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-    q = jnp.abs(local) - obstacles.size[:, :2]
-    box = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=1) + jnp.minimum(jnp.max(q, axis=1), 0.0)
-    cyl = jnp.linalg.norm(d, axis=1) - obstacles.size[:, 0]
-    dist = jnp.where(obstacles.kind == BOX, box, cyl)
-    return jnp.where(obstacles.active, dist, jnp.inf)
-
-
 class UGVEnv:
     """One rough-terrain navigation env. `reset`/`step` are pure; vmap them for a batch."""
 
@@ -167,11 +155,13 @@ class UGVEnv:
             actions = np.asarray(config.actions, np.float32)
         self.actions = jnp.asarray(actions, jnp.float32)
         self._n_sub = config.substeps
-        self._sense = None
-        if config.sensors is not None:
-            from terranav_jax.env import sensors
+        from terranav_jax.env import sensors
 
-            self._sense = sensors.make_sense_fn(config.sensors)
+        # every env senses: at least d_obs through the collision camera (sensors/collision.py)
+        sensed = config.sensors
+        if sensed is None:
+            sensed = sensors.SensorConfig.make((), obstacle_kinds=config.model.obstacle_kinds)
+        self._sense = sensors.make_sense_fn(sensed)
 
     # ------------------------------------------------------------ sizes
     @property
@@ -247,29 +237,12 @@ class UGVEnv:
         w = data.qvel[5]  # free-joint angular velocity is in the body frame
         stack = {"pose": jnp.array([d, theta, v, w], jnp.float32)}
         current = {}
-        d_obs = self._analytic_obstacle_distance(world, pos, yaw)
-        if self._sense is not None:
-            sensed = self._sense(world, pos, rot, key)
-            d_obs = sensed.pop("d_obs", d_obs)
-            for k, val in sensed.items():
-                (stack if k == "depth" else current)[k] = val
+        sensed = self._sense(world, pos, rot, key)
+        d_obs = sensed.pop("d_obs")
+        for k, val in sensed.items():
+            (stack if k == "depth" else current)[k] = val
         return {"stack": stack, "current": current, "d_obs": d_obs, "roll": roll, "pitch": pitch,
                 "yaw": yaw, "dist": d, "speed": v, "rot": rot, "pos": pos}
-
-    def _analytic_obstacle_distance(self, world: World, pos, yaw):
-        """d_obs without a camera: distance from the vehicle's nose to the nearest solid ahead.
-
-        Solids within +-60 degrees of the heading count (the camera's view); any solid within
-        the chassis footprint counts whatever its bearing.
-        """
-        nose = pos[:2] + (vehicle.CHASSIS_HALF[0] + 0.02) * jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
-        ahead = solid_distance(world.obstacles, nose)
-        rel = world.obstacles.pos[:, :2] - pos[:2]
-        bearing = jnp.abs(wrap_angle(jnp.arctan2(rel[:, 1], rel[:, 0]) - yaw))
-        ahead = jnp.where(bearing < jnp.deg2rad(60.0), ahead, jnp.inf)
-        body = solid_distance(world.obstacles, pos[:2]) - vehicle.CHASSIS_HALF[1]
-        body = jnp.where(body < 0.0, 0.0, jnp.inf)
-        return jnp.minimum(jnp.minimum(jnp.min(ahead), jnp.min(body)), ANALYTIC_RANGE).astype(jnp.float32)
 
     def _observe(self, history, step, frame):
         idx = (step - jnp.array(FRAME_LAGS)) % HISTORY

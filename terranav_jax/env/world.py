@@ -76,3 +76,16 @@ def height_at(hf: HeightField, x, y):
     lower = z00 + u * (z01 - z00) + v * (z11 - z01)
     upper = z00 + v * (z10 - z00) + u * (z11 - z10)
     return jnp.where(u >= v, lower, upper)
+
+
+def solid_distance(obstacles: Obstacles, point):
+    """2-D distance from `point` (x, y) to each obstacle's side surface (negative inside;
+    inf for inactive slots)."""
+    d = point[None, :] - obstacles.pos[:, :2]
+    c, s = jnp.cos(obstacles.yaw), jnp.sin(obstacles.yaw)
+    local = jnp.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+    q = jnp.abs(local) - obstacles.size[:, :2]
+    box = jnp.linalg.norm(jnp.maximum(q, 0.0), axis=1) + jnp.minimum(jnp.max(q, axis=1), 0.0)
+    cyl = jnp.linalg.norm(d, axis=1) - obstacles.size[:, 0]
+    dist = jnp.where(obstacles.kind == BOX, box, cyl)
+    return jnp.where(obstacles.active, dist, jnp.inf)

@@ -93,6 +93,7 @@ class DepthConfig:
     band_cam_height: float = 0.30
     noise_std: float = 0.0  # relative Gaussian noise: d * (1 + noise_std * N(0, 1))
     noise_dropout: float = 0.0  # probability a pixel reads max_range
+    rows: int = 0  # render only the top `rows` rows of the height x width image (0: all of them)
 
     def __post_init__(self):
         if self.obstacle_kinds is not None:
@@ -101,6 +102,12 @@ class DepthConfig:
             raise ValueError(f"DepthConfig.method must be one of {METHODS}, got {self.method!r}")
         if self.height < 1 or self.width < 1:
             raise ValueError("DepthConfig.height and width must be positive")
+        if not 0 <= self.rows <= self.height:
+            raise ValueError(f"DepthConfig.rows must be in [0, height = {self.height}], got {self.rows}")
+
+    @property
+    def rendered_rows(self) -> int:
+        return self.rows if self.rows > 0 else self.height
 
     @property
     def columns(self) -> int:
@@ -117,7 +124,7 @@ class DepthConfig:
 def _pixel_rays_np(cfg: DepthConfig) -> np.ndarray:
     tx, ty = cfg.tan_half
     j = np.arange(cfg.width, dtype=np.float64)
-    i = np.arange(cfg.height, dtype=np.float64)
+    i = np.arange(cfg.rendered_rows, dtype=np.float64)
     x = (2 * (j + 0.5) / cfg.width - 1) * tx
     y = (1 - 2 * (i + 0.5) / cfg.height) * ty
     X, Y = np.meshgrid(x, y)
@@ -129,7 +136,8 @@ def _pixel_rays_np(cfg: DepthConfig) -> np.ndarray:
 
 
 def pixel_rays(cfg: DepthConfig) -> np.ndarray:
-    """(H, W, 3) float32 unit centre-ray directions in the camera frame (see module doc)."""
+    """(rows, W, 3) float32 unit centre-ray directions in the camera frame (see module doc); rows
+    is H unless the config renders only its top ``rows``."""
     return _pixel_rays_np(cfg)
 
 
@@ -144,7 +152,8 @@ def band_rows(cfg: DepthConfig) -> int:
 
 
 def obstacle_distance(depth, cfg: DepthConfig):
-    """d_obs: minimum depth over the band rows (all columns). Works on (..., H, W)."""
+    """d_obs: minimum depth over the band rows (all columns). Works on (..., rows, W) with at
+    least `band_rows`(cfg) rows."""
     n = band_rows(cfg)
     return jnp.min(depth[..., :n, :], axis=(-2, -1))
 

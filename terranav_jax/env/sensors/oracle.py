@@ -84,4 +84,4 @@ def mujoco_depth(cfg: DepthConfig, m, d, name="depth"):
     pos, R = camera_pose_mj(m, d, name)
     dirs = pixel_rays(cfg).reshape(-1, 3).astype(np.float64) @ R.T
     dist, _ = cast(m, d, pos, dirs)
-    return np.minimum(np.nan_to_num(dist, nan=cfg.max_range), cfg.max_range).reshape(cfg.height, cfg.width)
+    return np.minimum(np.nan_to_num(dist, nan=cfg.max_range), cfg.max_range).reshape(cfg.rendered_rows, cfg.width)

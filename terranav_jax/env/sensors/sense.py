@@ -8,7 +8,8 @@ argument / close over it), a stage without the camera compiles no camera at all.
 Returned dict (keys present only for enabled modalities):
 
 * ``depth``  (H, W) float32 ray distances (m), `camera.DepthConfig`;
-* ``d_obs``  () float32, `camera.obstacle_distance` of that image (the r_obs / r_col input);
+* ``d_obs``  () float32, always: the collision camera's band minimum (`collision.py`; the
+  r_obs / r_col input and the collision termination of every method);
 * ``points`` (N, 3) float32 P_C in the chassis frame (or the gravity-aligned heading frame,
   ``PointConfig.frame``), ``points_mask`` (N,) bool;
 * ``laser``  (n_beams,) float32 ranges (m);
@@ -27,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from terranav_jax.env.sensors.camera import DepthConfig, camera_pose, lidar_pose, obstacle_distance
+from terranav_jax.env.sensors.collision import collision_camera, reads_band_of
 from terranav_jax.env.sensors.depth import render_depth
 from terranav_jax.env.sensors.laser import LaserConfig, laser_scan
 from terranav_jax.env.sensors.points import PointConfig, local_points
@@ -47,6 +49,8 @@ class SensorConfig:
     points: PointConfig | None = None
     laser: LaserConfig | None = None
     rgb: DepthConfig | None = None
+    # d_obs's camera, present whatever the modalities (collision.py)
+    collision: DepthConfig = dataclasses.field(default_factory=lambda: collision_camera(_default_kinds()))
 
     @staticmethod
     def make(modalities=("depth", "points"), preset: str = "cpu", obstacle_kinds=None) -> "SensorConfig":
@@ -68,6 +72,7 @@ class SensorConfig:
             points=(PointConfig.paper() if preset == "paper" else PointConfig.cpu()) if "points" in modalities else None,
             laser=LaserConfig(obstacle_kinds=kinds) if "laser" in modalities else None,
             rgb=cam if "rgb" in modalities else None,
+            collision=collision_camera(kinds),
         )
 
     @property
@@ -84,12 +89,14 @@ def sense(cfg: SensorConfig, hf, obstacles, chassis_pos, chassis_xmat, key=None)
         key = jax.random.PRNGKey(0)
     k_depth, k_points = jax.random.split(key)
     out = {}
-    if cfg.depth is not None or cfg.rgb is not None:
-        cam_pos, cam_xmat = camera_pose(chassis_pos, chassis_xmat)
+    cam_pos, cam_xmat = camera_pose(chassis_pos, chassis_xmat)
     if cfg.depth is not None:
-        depth = render_depth(cfg.depth, hf, obstacles, cam_pos, cam_xmat, k_depth)
-        out["depth"] = depth
-        out["d_obs"] = obstacle_distance(depth, cfg.depth)
+        out["depth"] = render_depth(cfg.depth, hf, obstacles, cam_pos, cam_xmat, k_depth)
+    if reads_band_of(cfg.depth, cfg.collision):
+        out["d_obs"] = obstacle_distance(out["depth"], cfg.depth)
+    else:
+        band = render_depth(cfg.collision, hf, obstacles, cam_pos, cam_xmat)
+        out["d_obs"] = obstacle_distance(band, cfg.collision)
     if cfg.points is not None:
         out["points"], out["points_mask"] = local_points(cfg.points, hf, obstacles, chassis_pos, chassis_xmat, k_points)
     if cfg.laser is not None:
