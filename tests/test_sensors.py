@@ -584,4 +584,6 @@ def test_sense_vmapped_shapes_and_no_retrace():
     chex.assert_shape(out["laser"], (3, 10))
     chex.assert_shape(out["rgb"], (3, 100, 100, 3))
     chex.assert_type([out["depth"], out["d_obs"], out["points"], out["laser"], out["rgb"]], jnp.float32)
-    np.testing.assert_allclose(np.asarray(out["d_obs"]), np.asarray(obstacle_distance(out["depth"], cfg.depth)))
+    # d_obs is the collision camera's (50 x 50) band, not this 100 x 100 image's: the collision
+    # band test (test_collision_band_is_one_rule_for_every_modality) checks it against mj_ray
+    assert np.all(np.asarray(out["d_obs"]) >= 0) and np.all(np.asarray(out["d_obs"]) <= cfg.collision.max_range)
