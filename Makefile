@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv train test evaluate benchmark report clean
+.PHONY: venv train test evaluate benchmark report reproduce clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ evaluate: $(STAMP)
 
 report: $(STAMP)
 	$(PY) -m terranav_jax.report $(ARGS)
+
+# Every row of Tables IV, VI and VII over seeds (configs/reproduce.yaml; resumable)
+reproduce: $(STAMP)
+	$(PY) -m terranav_jax.report.reproduce $(ARGS)
 
 clean:
 	rm -rf $(VENV) .cache runs

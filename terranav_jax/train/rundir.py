@@ -35,8 +35,7 @@ def new_run_dir(cfg: RunConfig) -> Path:
     while run_dir.exists():
         n += 1
         run_dir = out / f"{cfg.name}-{stamp}-{n}"
-    run_dir.mkdir(parents=True)
-    files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
+    create_run_dir(cfg, run_dir)
     link = out / f"{cfg.name}-latest"
     try:
         if link.is_symlink() or link.exists():
@@ -44,6 +43,14 @@ def new_run_dir(cfg: RunConfig) -> Path:
         link.symlink_to(run_dir.name)
     except OSError:
         pass
+    return run_dir
+
+
+def create_run_dir(cfg: RunConfig, run_dir) -> Path:
+    """A new run folder at a path of the caller's choosing (its config.yaml written)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True)
+    files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     return run_dir
 
 

@@ -1,0 +1,93 @@
+# The reproduction plan: every learned row of Tables IV, VI and VII, each trained through the
+# same learner as the curriculum stage it is compared with, with at least that stage's env-step
+# budget (checked before anything trains), over every seed; then 100 fixed-seed episodes per
+# scene for every row and seed (the same worlds for all), pooled into results.json and
+# RESULTS.md with their spread over seeds (terranav_jax/report/plan.py, results.py).
+#   python -m terranav_jax.report.reproduce [--seeds 0] [--rows pose_point] [--dry-run]
+#
+# Keys: out (run folders <out>/<row>-s<seed>/ and <out>/evaluations/), report (where results.json
+# and RESULTS.md go), seeds, episodes_per_scene, eval_seed (the evaluation worlds' seed), scenes
+# (default evaluation scenes: the test scenes (a)-(e)), rows. A row: name, config (a training
+# config) or policy (straight / random: no training), overrides (key=value as on the train
+# command line; {row} is that earlier row's run folder at the same seed), results (table IV / VI /
+# VII, algorithm (the table's row key), stage (default: the run's last), scenes, reference: the
+# run '<row>' or stage '<row>/<stage>' whose budget this one must reach).
+out: runs/reproduce
+report: docs/report
+seeds: [0, 1, 2]
+episodes_per_scene: 100
+eval_seed: 0
+rows:
+  # The curriculum (Table II): Pose+Image+Point of Table VII, DifeNet of Table VI (its stage 2),
+  # the separated row of Table IV.
+  - name: curriculum
+    config: configs/curriculum.yaml
+    results:
+      - {table: VII, algorithm: pose_image_point, stage: stage4_full}
+      - {table: VI, algorithm: pose_image, stage: stage2_image, scenes: [flat_obstacle]}
+      - {table: IV, algorithm: separated, stage: stage4_full, reference: curriculum}  # the whole run's budget
+
+  # Table VII: the other perceptions, each as the curriculum's stage 4 (its learner, collection,
+  # selection and restarts; rugged_obstacle, reward R) on that seed's curriculum modules.
+  - name: pose_image            # through the curriculum with pose and image: stages 1, 2, then 4
+    config: configs/stage4_full.yaml
+    overrides:
+      - "modalities=[pose, image]"
+      - "load={pose: '{curriculum}/stage1_pose', image: '{curriculum}/stage2_image', policy: '{curriculum}/stage2_image'}"
+      - "freeze=[pose, image]"
+    results: [{table: VII, algorithm: pose_image, reference: curriculum/stage4_full}]
+  - name: pose_point            # through the curriculum with pose and point: stages 1, 3, then 4
+    config: configs/stage4_full.yaml
+    overrides:
+      - "modalities=[pose, point]"
+      - "load={pose: '{curriculum}/stage1_pose', point: '{curriculum}/stage3_point', policy: '{curriculum}/stage3_point'}"
+      - "freeze=[pose, point]"
+    results: [{table: VII, algorithm: pose_point, reference: curriculum/stage4_full}]
+  - name: laser_only            # Tai et al.: 10-beam laser + pose, no LSTM; the laser encoder trains
+    config: configs/stage4_full.yaml
+    overrides:
+      - "modalities=[pose, laser]"
+      - "net.use_lstm=false"
+      - "load={pose: '{curriculum}/stage1_pose'}"
+      - "freeze=[pose]"
+    results: [{table: VII, algorithm: laser_only, reference: curriculum/stage4_full}]
+  - name: rgb_only              # Ma et al.: shaded RGB + pose, no LSTM; the image encoder trains
+    config: configs/stage4_full.yaml
+    overrides:
+      - "modalities=[pose, rgb]"
+      - "net.use_lstm=false"
+      - "load={pose: '{curriculum}/stage1_pose'}"
+      - "freeze=[pose]"
+      - "buffer_size=30000"     # raw 50 x 50 x 3 float16 frames, ~15 kB per transition: 0.45 GB
+    results: [{table: VII, algorithm: rgb_only, reference: curriculum/stage4_full}]
+
+  # Table VI: the image encoders, each as the curriculum's stage 2 (flat_obstacle, R2) on that
+  # seed's stage-1 pose module (and, with an LSTM, its policy, as stage 2 loads it).
+  - name: vgg16
+    config: configs/stage2_image.yaml
+    overrides: ["net.image_encoder=vgg16", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
+    results: [{table: VI, algorithm: vgg16, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
+  - name: resnet18
+    config: configs/stage2_image.yaml
+    overrides: ["net.image_encoder=resnet18", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
+    results: [{table: VI, algorithm: resnet18, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
+  - name: resnet50
+    config: configs/stage2_image.yaml
+    overrides: ["net.image_encoder=resnet50", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
+    results: [{table: VI, algorithm: resnet50, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
+  - name: difenet_no_lstm       # no LSTM: the curriculum's policy cannot be loaded
+    config: configs/stage2_image.yaml
+    overrides: ["net.use_lstm=false", "load={pose: '{curriculum}/stage1_pose'}"]
+    results: [{table: VI, algorithm: difenet_no_lstm, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
+
+  # Table IV: no modal separation and no curriculum: the full network from scratch on
+  # rugged_obstacle with stage 4's learner and the whole curriculum's budget (2 restarts x 12,000 x 32 = 768k env steps; the curriculum: 755k).
+  - name: nonseparated
+    config: configs/stage4_full.yaml
+    overrides: ["load={}", "freeze=[]", "iterations=12000"]
+    results: [{table: IV, algorithm: non_separated, reference: curriculum}]
+
+  # No training: drives straight at the goal (a floor for Table VII).
+  - name: straight
+    policy: straight
+    results: [{table: VII, algorithm: straight}]

@@ -1,0 +1,175 @@
+"""results.json and RESULTS.md: every row of the plan, its seeds pooled into a mean and a spread.
+
+One entry per (table, algorithm) of the plan (`report/plan.py`), from whatever has finished:
+
+* `table`, `algorithm`, `title`, `learned`, `row` (the plan row that trains it), `stage`;
+* `env_steps` (the budget behind it: num_envs x iterations x restarts, summed over a run when
+  its reference is a whole run) and `reference_env_steps` (its reference's, or null);
+* `seeds` (those with every scene evaluated), `planned_seeds`, `complete`;
+* `episodes_per_scene`, `scenes`, `protocol` (fixed_seed), `eval_seed`;
+* each of the seven IV-B-2 metrics (`metrics.METRIC_KEYS`) as {mean, std, per_seed}: a seed's
+  value pools its episodes over the scenes; std is over seeds (ddof 1; 0 with one seed);
+* for learned rows the training curve of the evaluated stage (`convergence_episode`,
+  `convergence_value`, `curve_start`, `curve_end`: `metrics.training_progress`), Table IV's
+  `convergence_hours` (`sections.convergence_hours`: earlier stages' wall time + the final
+  stage's to convergence) and `train_wall_s` (the run's stages' wall time), each as
+  {mean, std, per_seed} over the seeds whose value exists.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from terranav_jax import metrics as M
+from terranav_jax.report import tables as T
+from terranav_jax.report.plan import (TABLES, Plan, evaluated_stage, evaluation_path, result_budgets, row_config,
+                                      run_state)
+
+TRAINING_KEYS = ("convergence_episode", "convergence_value", "curve_start", "curve_end", "convergence_hours",
+                 "train_wall_s")
+
+
+def spread(values) -> dict:
+    """{mean, std (over seeds, ddof 1; 0 for one), per_seed} of the values that exist."""
+    vals = [None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v) for v in values]
+    have = np.asarray([v for v in vals if v is not None], np.float64)
+    if have.size == 0:
+        return {"mean": None, "std": None, "per_seed": vals}
+    std = float(have.std(ddof=1)) if have.size > 1 else 0.0
+    return {"mean": float(have.mean()), "std": std, "per_seed": vals}
+
+
+def _pooled_metrics(paths: list[Path]) -> dict:
+    records, dt = {}, 0.1
+    for path in paths:
+        data = json.loads(path.read_text())
+        n = data["metrics"]["episodes"]
+        for k in M.RECORD_FIELDS:
+            records.setdefault(k, []).extend(data["records"].get(k, [0] * n))
+        dt = data.get("control_dt", dt)
+    return M.episode_metrics(records, control_dt=dt)
+
+
+def _training(run_dir: Path, stage: str) -> dict:
+    from terranav_jax.report.runs import read_run
+    from terranav_jax.report.sections import convergence_hours
+
+    run = read_run(run_dir)
+    st = next((s for s in run.stages if s.name == stage), None)
+    out = dict.fromkeys(TRAINING_KEYS)
+    if st is None:
+        return out
+    prog = M.training_progress(st.returns)
+    out.update(convergence_episode=prog["convergence_episode"], convergence_value=prog["convergence_value"],
+               curve_start=prog["start"], curve_end=prog["end"])
+    if st is run.final:
+        out["convergence_hours"] = convergence_hours(run, M.WINDOW)[0]
+    walls = [s.wall_s for s in run.stages]
+    out["train_wall_s"] = float(sum(walls)) if all(w is not None for w in walls) else None
+    return out
+
+
+def collect_results(plan: Plan) -> list[dict]:
+    rows = []
+    for row in plan.rows:
+        for result in row.results:
+            seeds, per_seed, training = [], [], []
+            # a policy without training does not depend on the seed: one evaluation
+            for seed in (plan.seeds if row.learned else plan.seeds[:1]):
+                if run_state(plan, row, seed) != "done":
+                    continue
+                stage = evaluated_stage(row_config(plan, row, seed), result) if row.learned else row.policy
+                paths = [evaluation_path(plan, row, stage, seed, s) for s in result.scenes]
+                if not all(p.exists() for p in paths):
+                    continue
+                seeds.append(seed)
+                per_seed.append(_pooled_metrics(paths))
+                if row.learned:
+                    training.append(_training(plan.run_dir(row.name, seed), stage))
+            own, ref = result_budgets(plan, row, result, plan.seeds[0])
+            stage = evaluated_stage(row_config(plan, row, plan.seeds[0]), result) if row.learned else None
+            entry = {
+                "table": result.table, "algorithm": result.algorithm, "title": TABLES[result.table][result.algorithm][0],
+                "learned": row.learned, "row": row.name, "stage": stage,
+                "env_steps": own, "reference": result.reference, "reference_env_steps": ref,
+                "seeds": seeds, "planned_seeds": list(plan.seeds) if row.learned else list(plan.seeds[:1]),
+                "episodes_per_scene": plan.episodes_per_scene, "scenes": list(result.scenes),
+                "protocol": "fixed_seed", "eval_seed": plan.eval_seed,
+            }
+            entry["complete"] = entry["seeds"] == entry["planned_seeds"]
+            for k in M.METRIC_KEYS:
+                entry[k] = spread([m.get(k) for m in per_seed])
+            if row.learned:
+                for k in TRAINING_KEYS:
+                    entry[k] = spread([t[k] for t in training])
+            rows.append(entry)
+    return rows
+
+
+def _ms(d: dict | None, digits: int) -> str:
+    if not d or d.get("mean") is None:
+        return "—"
+    n = sum(v is not None for v in d["per_seed"])
+    return f"{d['mean']:.{digits}f} ± {d['std']:.{digits}f}" if n > 1 else f"{d['mean']:.{digits}f}"
+
+
+def _who(e: dict) -> str:
+    done = f"{len(e['seeds'])}/{len(e['planned_seeds'])} seeds" if e["learned"] else "no training"
+    budget = "" if not e["learned"] else f"; {e['env_steps']:,} env steps" + (
+        f" (reference {e['reference']}: {e['reference_env_steps']:,})" if e["reference_env_steps"] else "")
+    return f"`{e['row']}`: {done}{budget}"
+
+
+def markdown(plan: Plan, results: list[dict]) -> str:
+    out = ["# Seeded results: Tables IV, VI and VII\n",
+           f"Built by `python -m terranav_jax.report.reproduce --plan {plan.path}` from `results.json` "
+           f"(run folders under `{plan.out}`). Each cell is mean ± std over the seeds listed (std over seeds, "
+           f"ddof 1); a seed pools its {plan.episodes_per_scene} fixed-seed episodes per scene over the "
+           f"scenes named (evaluation seed {plan.eval_seed}, reward R, r_goal 1000: every row meets the same "
+           f"worlds). Paper values after the slash. A row with fewer seeds than planned is unfinished.\n"]
+    metric_digits = T.METRIC_DIGITS
+    for table in ("VII", "VI", "IV"):
+        entries = [e for e in results if e["table"] == table]
+        if not entries:
+            continue
+        rows = []
+        for e in entries:
+            paper = TABLES[table][e["algorithm"]][1] or (None,) * 7
+            if table == "VII":
+                cells = [f"{_ms(e[k], metric_digits[k])} / {T.fmt(paper[i], metric_digits[k]) if paper[i] is not None else '—'}"
+                         for i, k in enumerate(M.METRIC_KEYS)]
+            elif table == "VI":
+                cells = [_ms(e["success_rate"], 2),
+                         f"{_ms(e.get('convergence_episode'), 0)} / {paper[5]}",
+                         f"{_ms(e.get('convergence_value'), 1)} / {paper[6]}"]
+            else:
+                cells = [_ms(e["success_rate"], 2),
+                         f"{_ms(e.get('convergence_hours'), 3)} / {paper[0]}",
+                         f"{_ms(e.get('convergence_value'), 1)} / {paper[1]}"]
+            rows.append([e["title"]] + cells + [_who(e)])
+        if table == "VII":
+            header = ["Algorithm"] + list(M.METRIC_KEYS.values()) + ["runs"]
+            title = "Table VII: perception, the five test scenes (a)-(e)"
+        elif table == "VI":
+            header = ["Algorithm", "Success Rate", "Convergence Episodes", "Convergence Value", "runs"]
+            title = "Table VI: image encoders (success on the scenes named in results.json; training curves)"
+        else:
+            header = ["Algorithm", "Success Rate", "Convergence Time (h)", "Convergence Value", "runs"]
+            title = "Table IV: modality separation"
+        out += [f"## {title}\n", T.table(header, rows), ""]
+    return "\n".join(out) + "\n"
+
+
+def write_results(plan: Plan) -> dict:
+    from terranav_jax.train import files
+
+    results = collect_results(plan)
+    plan.report.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = plan.report / "results.json", plan.report / "RESULTS.md"
+    files.write_json(json_path, {"plan": str(plan.path), "rows": results})
+    files.write_text(md_path, markdown(plan, results))
+    return {"json": json_path, "markdown": md_path, "rows": len(results)}

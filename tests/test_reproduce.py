@@ -1,0 +1,125 @@
+"""`python -m terranav_jax.report.reproduce`: a plan of rows over seeds, trained, evaluated and
+pooled into results.json; resumable (finished runs and evaluations are not redone), budgets
+and plans checked before anything trains.
+
+One tiny plan for the file: the suite's tiny training config (tests/tiny.py: one compiled
+chunk) as two rows, the second loading the first's pose module, over two seeds, evaluated on a
+12-step scene.
+"""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from tiny import tiny_data
+
+from terranav_jax import metrics as M
+from terranav_jax.report import plan as P
+from terranav_jax.report import reproduce as R
+
+EPISODES = 2
+
+
+def _write_plan(tmp, rows, **top) -> str:
+    data = {"out": str(tmp / "runs"), "report": str(tmp / "report"), "seeds": [0, 1],
+            "episodes_per_scene": EPISODES, "scenes": [str(tmp / "short.yaml")], "rows": rows, **top}
+    path = tmp / "plan.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def tiny_plan(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("reproduce")
+    (tmp / "tiny.yaml").write_text(yaml.safe_dump(tiny_data(tmp / "unused")))
+    (tmp / "short.yaml").write_text(yaml.safe_dump({"description": "a short flat scene", "max_steps": 12,
+                                                    "roughness": {"amplitude": 0.0}}))
+    rows = [
+        {"name": "first", "config": str(tmp / "tiny.yaml"),
+         "results": [{"table": "VII", "algorithm": "pose_image_point"}]},
+        {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}", "freeze=[pose]"],
+         "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a"}]},
+    ]
+    return tmp, rows, _write_plan(tmp, rows)
+
+
+@pytest.fixture(scope="module")
+def reproduced(tiny_plan):
+    tmp, rows, path = tiny_plan
+    plan = P.load_plan(path)
+    out = R.reproduce(plan, log=lambda *_: None)
+    return plan, out, json.loads(out["json"].read_text())
+
+
+def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
+    plan, out, results = reproduced
+    for seed in (0, 1):
+        for row in ("first", "second"):
+            assert P.run_state(plan, plan.row(row), seed) == "done"
+    by_alg = {e["algorithm"]: e for e in results["rows"]}
+    assert set(by_alg) == {"pose_image_point", "pose_image"}
+    second = by_alg["pose_image"]
+    assert second["seeds"] == [0, 1] and second["complete"] and second["learned"]
+    assert second["env_steps"] == 4 * 12 == second["reference_env_steps"]  # num_envs x iterations
+    assert second["episodes_per_scene"] == EPISODES and second["protocol"] == "fixed_seed"
+    for e in results["rows"]:
+        for k in M.METRIC_KEYS:
+            per_seed = e[k]["per_seed"]
+            assert len(per_seed) == 2
+            have = [v for v in per_seed if v is not None]
+            if have:
+                assert e[k]["mean"] == pytest.approx(np.mean(have))
+                assert e[k]["std"] == pytest.approx(np.std(have, ddof=1) if len(have) > 1 else 0.0)
+    # a seed's metrics pool its evaluations' episodes
+    ev = P.evaluation_path(plan, plan.row("second"), "a", 1, plan.row("second").results[0].scenes[0])
+    assert json.loads(ev.read_text())["metrics"]["episodes"] == EPISODES
+    assert second["success_rate"]["per_seed"][1] == json.loads(ev.read_text())["metrics"]["success_rate"]
+    md = out["markdown"].read_text()
+    assert "Table VII" in md and "`second`: 2/2 seeds" in md
+
+
+def test_a_second_call_redoes_nothing(reproduced, monkeypatch):
+    plan, out, results = reproduced
+    evals = sorted((plan.out / "evaluations").glob("*.json"))
+    stamps = [p.stat().st_mtime_ns for p in evals]
+    monkeypatch.setattr(R, "train_row", lambda *a, **k: pytest.fail("a finished run was trained again"))
+    again = R.reproduce(plan, log=lambda *_: None)
+    assert [p.stat().st_mtime_ns for p in sorted((plan.out / "evaluations").glob("*.json"))] == stamps
+    assert json.loads(again["json"].read_text()) == results
+
+
+def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):
+    plan, _, _ = reproduced
+    tmp, rows, _ = tiny_plan
+    changed = [rows[0], {**rows[1], "overrides": rows[1]["overrides"] + ["lr=0.5"]}]
+    other = P.load_plan(_write_plan(tmp, changed))
+    # the finished run is "done" by its stages; asked to train it again, the config is compared
+    with pytest.raises(P.PlanError, match="second-s0: made with another config"):
+        R.train_row(other, other.row("second"), 0, log=lambda *_: None)
+
+
+def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
+    tmp, rows, _ = tiny_plan
+    cases = [
+        ([{**rows[0], "colour": 1}], "rows[0].colour: unknown key"),
+        ([{**rows[0], "results": [{"table": "VII", "algorithm": "sonar"}]}], "rows[0].results[0].algorithm"),
+        ([rows[1]], "rows[0].overrides: {first} must name an earlier row"),
+        ([rows[0], {**rows[1], "name": "first"}], "rows[1].name: 'first' is already a row"),
+        ([{**rows[0], "config": "nope.yaml"}], "rows[0].config: no such file"),
+        # a budget below the reference's: half the iterations of the row it is compared with
+        ([rows[0], {**rows[1], "overrides": rows[1]["overrides"] + ["iterations=6"]}],
+         "rows.second.results[0]: 24 env steps, below its reference first/a's 48"),
+    ]
+    scenes = [str(tmp / "short.yaml")]
+    for plan_rows, message in cases:
+        path = _write_plan(tmp_path, plan_rows, scenes=scenes)
+        with pytest.raises(P.PlanError, match=message.replace("[", r"\[").replace("]", r"\]")):
+            P.load_plan(path)
+        assert R.main(["--plan", path, "--dry-run"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("reproduce: error:") and "\n" not in err and message in err
+    with pytest.raises(P.PlanError, match="--rows: 'third'"):
+        P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["third"])
+    narrowed = P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["second"], seeds=[3])
+    assert [r.name for r in narrowed.rows] == ["first", "second"] and narrowed.seeds == (3,)  # with what it loads
