@@ -1,5 +1,7 @@
 """The MJX UGV environment: API, physics against native MuJoCo, rewards, terminations."""
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -191,6 +193,19 @@ def test_goal_reached_terminates_with_success(flat_env, flat_step):
     state = flat_step(state, jnp.array([0.5, 0.0]))
     assert bool(state.done) and bool(state.metrics["success"])
     assert float(state.reward) >= float(flat_env.config.reward.r_goal)
+
+
+def test_goal_range_caps_the_observed_distance_only(flat_env):
+    capped = make_env("flat_open", config=dataclasses.replace(flat_env.config, goal_range=5.0))
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    plain = jax.jit(jax.vmap(flat_env.reset))(keys)
+    near = jax.jit(jax.vmap(capped.reset))(keys)
+    dist = np.asarray(plain.metrics["distance_to_goal"])
+    assert (dist > 5.0).all()  # flat_open's goals lie 15-25 m away
+    np.testing.assert_allclose(np.asarray(plain.obs["pose"][:, -1, 0]), dist, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(near.obs["pose"][:, :, 0]), 5.0)  # every frame of the stack
+    np.testing.assert_array_equal(np.asarray(near.metrics["distance_to_goal"]), dist)  # the true distance
+    np.testing.assert_array_equal(np.asarray(near.obs["pose"][:, :, 1:]), np.asarray(plain.obs["pose"][:, :, 1:]))
 
 
 def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):

@@ -464,6 +464,20 @@ def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
         load_config(STAGE1, ["net.num_actions=5"])
 
 
+def test_goal_range_reaches_the_env_and_guards_pose_loads():
+    from terranav_jax.train.dqn import stage_env_config
+
+    cur = CONFIG_DIR / "curriculum.yaml"
+    cfg = load_config(cur, ["goal_range=20"], check_sources=False)
+    assert {stage_env_config(s).goal_range for s in cfg.stages} == {20.0}
+    assert stage_env_config(load_config(STAGE1).stages[0]).goal_range == 0.0  # unlimited by default
+    with pytest.raises(ConfigError, match=r"stage2_image\)\.transfer\.load\.pose: stage 'stage1_pose' saw the goal "
+                                          r"distance up to goal_range 20\.0, here 0\.0"):
+        load_config(cur, ["stages.0.goal_range=20"], check_sources=False)
+    with pytest.raises(ConfigError, match=r"goal_range: metres in \[0, 1000\]"):
+        load_config(STAGE1, ["goal_range=-1"])
+
+
 def test_select_best_needs_validation_evaluations():
     with pytest.raises(ConfigError, match=r"select_best: needs eval_every > 0"):
         load_config(STAGE1, ["select_best=true", "eval_every=0"])

@@ -64,6 +64,10 @@ class EnvConfig:
     lattice_reading: str = "simultaneous"  # which reading of Algorithm 1 (terranav_jax.actions)
     auto_reset: bool = True
     terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
+    # The pose observation's goal distance d reads min(d, goal_range) (0: unlimited, the paper's
+    # raw d). A policy then steers by the bearing alone while the goal is beyond the range, as it
+    # learnt to in training, however far the goal is (rewards and metrics use the true distance).
+    goal_range: float = 0.0
     # Wheel-terrain contact in MJX: "mjx" (MJX's own collider, 4 contacts per wheel) or "closest"
     # (one exact closest-point contact per wheel, env/contact.py: faster; stage 3 learnt worse)
     wheel_contact: str = "mjx"
@@ -235,7 +239,8 @@ class UGVEnv:
         theta = wrap_angle(jnp.arctan2(to_goal[1], to_goal[0]) - yaw)
         v = (rot.T @ data.qvel[:3])[0]  # forward speed in the body frame
         w = data.qvel[5]  # free-joint angular velocity is in the body frame
-        stack = {"pose": jnp.array([d, theta, v, w], jnp.float32)}
+        d_seen = d if self.config.goal_range <= 0 else jnp.minimum(d, self.config.goal_range)
+        stack = {"pose": jnp.array([d_seen, theta, v, w], jnp.float32)}
         current = {}
         sensed = self._sense(world, pos, rot, key)
         d_obs = sensed.pop("d_obs")

@@ -36,16 +36,15 @@ def _comparable(cfg_dict: dict) -> dict:
 
 def train_row(plan: Plan, row: Row, seed: int, log=print) -> None:
     """Trains (or continues) the row's run at `seed`."""
-    from terranav_jax.train import files
     from terranav_jax.train.config import ConfigError, to_dict
-    from terranav_jax.train.rundir import create_run_dir
+    from terranav_jax.train.rundir import create_run_dir, read_config
     from terranav_jax.train.run import run
     from terranav_jax.train.validate import validate
 
     cfg = row_config(plan, row, seed)
     run_dir = plan.run_dir(row.name, seed)
-    if (run_dir / "config.yaml").exists():
-        saved = files.read_yaml(run_dir / "config.yaml")
+    if (run_dir / "config.yaml").exists():  # compared as read back: keys added since read their defaults
+        saved = to_dict(read_config(run_dir))
         if _comparable(saved) != _comparable(to_dict(cfg)):
             raise PlanError(f"{run_dir}: made with another config than {plan.path}'s row {row.name!r}; move it "
                             f"away to train the row again")

@@ -136,7 +136,7 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
 
         sensors = sensor_config(sensed, stage.sensors)
     return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.task.wheel_contact,
-                     lattice_reading=stage.task.lattice_reading)
+                     lattice_reading=stage.task.lattice_reading, goal_range=stage.task.goal_range)
 
 
 def make_stage_env(stage: StageConfig) -> UGVEnv:

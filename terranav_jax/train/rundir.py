@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime as _dt
+import functools
 import json
 import os
 from pathlib import Path
@@ -129,11 +130,21 @@ def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
     return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
 
 
+@functools.lru_cache(maxsize=1)
+def _stage_defaults() -> dict:
+    import json
+
+    record = flat_stage(to_dict(RunConfig(stages=(StageConfig(name="default"),)))["stages"][0])
+    return json.loads(json.dumps(record))
+
+
 def check_resume_config(saved: dict | None, current: dict, where: str, step: int) -> None:
     """ConfigError naming the keys when a resumed stage's config differs from its checkpoint's
     in anything but RESUME_MAY_CHANGE."""
     if saved is None:  # a checkpoint from before configs were recorded: the restore checks shapes
         return
+    # a key added to the config since the checkpoint was written reads its default there
+    saved = {**{k: v for k, v in _stage_defaults().items() if k not in saved}, **saved}
     changed = sorted(k for k in set(saved) | set(current)
                      if k not in RESUME_MAY_CHANGE and saved.get(k) != current.get(k))
     if changed:

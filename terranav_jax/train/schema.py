@@ -50,6 +50,7 @@ class TaskConfig:
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
     lattice_reading: str = "simultaneous"  # Algorithm 1 as written, or "fastest_first" (actions.py)
+    goal_range: float = 0.0  # the pose observation's goal distance reads at most this (m); 0 = unlimited
 
     def check(self, p: str) -> None:
         bad = [m for m in self.modalities if m not in TRAIN_MODALITIES]
@@ -59,6 +60,8 @@ class TaskConfig:
         if self.r_overturn > 0:
             raise ConfigError(f"{p}.r_overturn: a penalty, must be <= 0, got {self.r_overturn}")
         _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "closest"))
+        if not 0.0 <= self.goal_range <= 1e3:
+            raise ConfigError(f"{p}.goal_range: metres in [0, 1000] (0 = unlimited), got {self.goal_range}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -111,6 +111,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                                       f"(its modalities: {list(source.task.modalities)})")
                 if m in SENSOR_OF:
                     _check_same_sensor(cfg, st, source, m, f"{p}.transfer.load.{m}")
+                if m in ("pose", "policy") and source.task.goal_range != task.goal_range:
+                    raise ConfigError(f"{p}.transfer.load.{m}: stage {src!r} saw the goal distance up to "
+                                      f"goal_range {source.task.goal_range}, here {task.goal_range}; give both "
+                                      f"stages the same goal_range")
                 if m == "policy" and source.task.lattice_reading != task.lattice_reading:
                     raise ConfigError(f"{p}.transfer.load.policy: stage {src!r} has other actions (lattice_reading "
                                       f"{source.task.lattice_reading!r}, here {task.lattice_reading!r}); its Q head "
