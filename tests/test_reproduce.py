@@ -77,6 +77,8 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
     assert second["success_rate"]["per_seed"][1] == json.loads(ev.read_text())["metrics"]["success_rate"]
     md = out["markdown"].read_text()
     assert "Table VII" in md and "`second`: 2/2 seeds" in md
+    for fig in out["figures"].values():  # Figs. 6-8 from the same runs (empty tables: a placeholder)
+        assert fig.exists() and fig.stat().st_size > 1000 and f"results_figures/{fig.name}" in md
 
 
 def test_a_second_call_redoes_nothing(reproduced, monkeypatch):

@@ -164,6 +164,43 @@ def markdown(plan: Plan, results: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+FIGURES = {"IV": ("fig6_separation.png", "Fig. 6: training reward, separated vs non-separated"),
+           "VI": ("fig7_image_encoders.png", "Fig. 7: training reward of the image encoders (flat_obstacle)"),
+           "VII": ("fig8_trajectories.png", "Fig. 8: episode 0 of each Table VII row on the test scenes")}
+
+
+def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Path]:
+    """Figs. 6-8 from the same runs and evaluations as the tables: the training reward of the
+    evaluated stage of every Table IV / VI row and seed, and the first seed's trajectories on
+    each Table VII scene (every row meets the same worlds, so each panel overlays the rows)."""
+    from terranav_jax.report import figures as F
+    from terranav_jax.report.build import trajectory_panels
+    from terranav_jax.report.runs import read_evaluation, read_run
+
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for table in ("IV", "VI"):
+        curves = []
+        for e in (x for x in results if x["table"] == table and x["learned"]):
+            for seed in e["seeds"]:
+                run = read_run(plan.run_dir(e["row"], seed))
+                st = next(s for s in run.stages if s.name == e["stage"])
+                curves.append((f"{e['title']} (seed {seed})", st.returns))
+        name, title = FIGURES[table]
+        out[table] = F.plot_reward_curves(curves, folder / name, title)
+    evals = []
+    for e in (x for x in results if x["table"] == "VII" and x["seeds"]):
+        row = plan.row(e["row"])
+        for scene in e["scenes"]:
+            ev = read_evaluation(evaluation_path(plan, row, e["stage"] or row.policy, e["seeds"][0], scene))
+            ev.label = e["title"]  # a path per table row (two rows may share a network)
+            evals.append(ev)
+    panels, _ = trajectory_panels(evals)
+    name, title = FIGURES["VII"]
+    out["VII"] = F.plot_trajectories(panels, folder / name, title)
+    return out
+
+
 def write_results(plan: Plan) -> dict:
     from terranav_jax.train import files
 
@@ -171,5 +208,8 @@ def write_results(plan: Plan) -> dict:
     plan.report.mkdir(parents=True, exist_ok=True)
     json_path, md_path = plan.report / "results.json", plan.report / "RESULTS.md"
     files.write_json(json_path, {"plan": str(plan.path), "rows": results})
-    files.write_text(md_path, markdown(plan, results))
-    return {"json": json_path, "markdown": md_path, "rows": len(results)}
+    figures = write_figures(plan, results, plan.report / "results_figures")
+    md = markdown(plan, results) + "\n".join(
+        f"![{FIGURES[t][1]}](results_figures/{FIGURES[t][0]})\n" for t in ("IV", "VI", "VII") if t in figures)
+    files.write_text(md_path, md)
+    return {"json": json_path, "markdown": md_path, "rows": len(results), "figures": figures}
