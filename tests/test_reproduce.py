@@ -37,9 +37,12 @@ def tiny_plan(tmp_path_factory):
                                                     "roughness": {"amplitude": 0.0}}))
     rows = [
         {"name": "first", "config": str(tmp / "tiny.yaml"),
-         "results": [{"table": "VII", "algorithm": "pose_image_point"}]},
+         "results": [{"table": "VII", "algorithm": "pose_image_point"}, {"table": "VI", "algorithm": "pose_image"},
+                     {"table": "IV", "algorithm": "separated", "reference": "first"}]},
         {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}", "freeze=[pose]"],
-         "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a"}]},
+         "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a"},
+                     {"table": "VI", "algorithm": "resnet18", "reference": "first/a"},
+                     {"table": "IV", "algorithm": "non_separated", "reference": "first"}]},
     ]
     return tmp, rows, _write_plan(tmp, rows)
 
@@ -57,9 +60,10 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
     for seed in (0, 1):
         for row in ("first", "second"):
             assert P.run_state(plan, plan.row(row), seed) == "done"
-    by_alg = {e["algorithm"]: e for e in results["rows"]}
-    assert set(by_alg) == {"pose_image_point", "pose_image"}
-    second = by_alg["pose_image"]
+    by_alg = {(e["table"], e["algorithm"]): e for e in results["rows"]}
+    assert set(by_alg) == {("VII", "pose_image_point"), ("VI", "pose_image"), ("IV", "separated"),
+                           ("VII", "pose_image"), ("VI", "resnet18"), ("IV", "non_separated")}
+    second = by_alg["VII", "pose_image"]
     assert second["seeds"] == [0, 1] and second["complete"] and second["learned"]
     assert second["env_steps"] == 4 * 12 == second["reference_env_steps"]  # num_envs x iterations
     assert second["episodes_per_scene"] == EPISODES and second["protocol"] == "fixed_seed"
@@ -75,8 +79,11 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
     ev = P.evaluation_path(plan, plan.row("second"), "a", 1, plan.row("second").results[0].scenes[0])
     assert json.loads(ev.read_text())["metrics"]["episodes"] == EPISODES
     assert second["success_rate"]["per_seed"][1] == json.loads(ev.read_text())["metrics"]["success_rate"]
+    for e in (by_alg["VI", "resnet18"], by_alg["IV", "non_separated"]):  # training-curve entries too
+        assert len(e["convergence_episode"]["per_seed"]) == 2 and e["train_wall_s"]["mean"] > 0
     md = out["markdown"].read_text()
-    assert "Table VII" in md and "`second`: 2/2 seeds" in md
+    assert "Table VII" in md and "Table VI" in md and "Table IV" in md and "`second`: 2/2 seeds" in md
+    assert "/ 3.409" in md and "/ 1364" in md  # the paper's numbers beside ours (Tables IV and VI)
     for fig in out["figures"].values():  # Figs. 6-8 from the same runs (empty tables: a placeholder)
         assert fig.exists() and fig.stat().st_size > 1000 and f"results_figures/{fig.name}" in md
 
@@ -125,3 +132,4 @@ def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
         P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["third"])
     narrowed = P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["second"], seeds=[3])
     assert [r.name for r in narrowed.rows] == ["first", "second"] and narrowed.seeds == (3,)  # with what it loads
+    assert narrowed.planned_seeds == (0, 1, 3)  # results.json counts a row complete against the plan's seeds

@@ -62,10 +62,11 @@ class Plan:
     path: Path
     out: Path
     report: Path
-    seeds: tuple[int, ...]
+    seeds: tuple[int, ...]  # the seeds this call works on (--seeds)
     episodes_per_scene: int
     eval_seed: int
     rows: tuple[Row, ...]
+    planned_seeds: tuple[int, ...] = ()  # the plan file's seeds: what results.json is complete against
 
     def row(self, name: str) -> Row:
         return next(r for r in self.rows if r.name == name)
@@ -102,9 +103,11 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
     for k in data:
         if k not in known:
             _fail(path, k, f"unknown key (known: {', '.join(sorted(known))})")
-    seeds = tuple(data.get("seeds", [0])) if seeds is None else tuple(seeds)
-    if not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
-        _fail(path, "seeds", f"a list of non-negative integers, got {list(seeds)}")
+    planned = tuple(data.get("seeds", [0]))
+    seeds = planned if seeds is None else tuple(seeds)
+    for key, value in (("seeds", planned), ("--seeds", seeds)):
+        if not value or not all(isinstance(s, int) and s >= 0 for s in value):
+            _fail(path, key, f"a list of non-negative integers, got {list(value)}")
     n = data.get("episodes_per_scene", 100) if episodes is None else episodes
     if not isinstance(n, int) or n < 1:
         _fail(path, "episodes_per_scene", f"a positive integer, got {n!r}")
@@ -116,7 +119,8 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
     for i, r in enumerate(raw):
         parsed.append(_row(path, f"rows[{i}]", r, default_scenes, [p.name for p in parsed]))
     plan = Plan(path=path, out=Path(data.get("out", "runs/reproduce")), report=Path(data.get("report", "docs/report")),
-                seeds=seeds, episodes_per_scene=n, eval_seed=int(data.get("eval_seed", 0)), rows=tuple(parsed))
+                seeds=seeds, episodes_per_scene=n, eval_seed=int(data.get("eval_seed", 0)), rows=tuple(parsed),
+                planned_seeds=tuple(dict.fromkeys(planned + seeds)))
     if rows is not None:
         plan = _narrow(plan, rows)
     check_budgets(plan)

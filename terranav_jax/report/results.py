@@ -79,7 +79,7 @@ def collect_results(plan: Plan) -> list[dict]:
         for result in row.results:
             seeds, per_seed, training = [], [], []
             # a policy without training does not depend on the seed: one evaluation
-            for seed in (plan.seeds if row.learned else plan.seeds[:1]):
+            for seed in (plan.planned_seeds if row.learned else plan.planned_seeds[:1]):
                 if run_state(plan, row, seed) != "done":
                     continue
                 stage = evaluated_stage(row_config(plan, row, seed), result) if row.learned else row.policy
@@ -96,7 +96,7 @@ def collect_results(plan: Plan) -> list[dict]:
                 "table": result.table, "algorithm": result.algorithm, "title": TABLES[result.table][result.algorithm][0],
                 "learned": row.learned, "row": row.name, "stage": stage,
                 "env_steps": own, "reference": result.reference, "reference_env_steps": ref,
-                "seeds": seeds, "planned_seeds": list(plan.seeds) if row.learned else list(plan.seeds[:1]),
+                "seeds": seeds, "planned_seeds": list(plan.planned_seeds if row.learned else plan.planned_seeds[:1]),
                 "episodes_per_scene": plan.episodes_per_scene, "scenes": list(result.scenes),
                 "protocol": "fixed_seed", "eval_seed": plan.eval_seed,
             }
@@ -110,9 +110,9 @@ def collect_results(plan: Plan) -> list[dict]:
     return rows
 
 
-def _ms(d: dict | None, digits: int) -> str:
+def _ms(d: dict | None, digits: int, missing: str = "—") -> str:
     if not d or d.get("mean") is None:
-        return "—"
+        return missing
     n = sum(v is not None for v in d["per_seed"])
     return f"{d['mean']:.{digits}f} ± {d['std']:.{digits}f}" if n > 1 else f"{d['mean']:.{digits}f}"
 
@@ -138,18 +138,20 @@ def markdown(plan: Plan, results: list[dict]) -> str:
             continue
         rows = []
         for e in entries:
-            paper = TABLES[table][e["algorithm"]][1] or (None,) * 7
+            never = "not converged" if e["seeds"] else "—"  # metrics.convergence found no plateau
+            entry = TABLES[table][e["algorithm"]]  # Table IV: (title, hours, value); VI, VII: (title, numbers)
+            paper = entry[1:] if table == "IV" else (entry[1] or (None,) * 7)
             if table == "VII":
                 cells = [f"{_ms(e[k], metric_digits[k])} / {T.fmt(paper[i], metric_digits[k]) if paper[i] is not None else '—'}"
                          for i, k in enumerate(M.METRIC_KEYS)]
             elif table == "VI":
                 cells = [_ms(e["success_rate"], 2),
-                         f"{_ms(e.get('convergence_episode'), 0)} / {paper[5]}",
-                         f"{_ms(e.get('convergence_value'), 1)} / {paper[6]}"]
+                         f"{_ms(e.get('convergence_episode'), 0, never)} / {paper[5]}",
+                         f"{_ms(e.get('convergence_value'), 1, never)} / {paper[6]}"]
             else:
                 cells = [_ms(e["success_rate"], 2),
-                         f"{_ms(e.get('convergence_hours'), 3)} / {paper[0]}",
-                         f"{_ms(e.get('convergence_value'), 1)} / {paper[1]}"]
+                         f"{_ms(e.get('convergence_hours'), 3, never)} / {paper[0]}",
+                         f"{_ms(e.get('convergence_value'), 1, never)} / {paper[1]}"]
             rows.append([e["title"]] + cells + [_who(e)])
         if table == "VII":
             header = ["Algorithm"] + list(M.METRIC_KEYS.values()) + ["runs"]
