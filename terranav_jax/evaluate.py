@@ -75,7 +75,7 @@ def _compiled_rollout(env, policy: Policy, n: int, T: int, K: int, stuck: tuple[
     from terranav_jax.rollout import make_rollout
 
     try:
-        key = (env.config, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K, stuck)
+        key = (env.config, env.sensors, tuple(env.scenario.roughness.scales), policy.cache_key, n, T, K, stuck)
         hash(key)
     except TypeError:
         key = (id(env), id(policy), n, T, K, stuck)

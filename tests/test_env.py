@@ -208,6 +208,44 @@ def test_goal_range_caps_the_observed_distance_only(flat_env):
     np.testing.assert_array_equal(np.asarray(near.obs["pose"][:, :, 1:]), np.asarray(plain.obs["pose"][:, :, 1:]))
 
 
+def test_scenes_without_relief_render_by_the_plane_with_the_same_observations(monkeypatch):
+    """flat_open / flat_obstacle have no relief, so their cameras use the exact plane caster;
+    rugged scenes keep the height-field caster. On flat_obstacle (depth camera, pillars ahead)
+    the plane env observes what the height-field env observes, step for step."""
+    from terranav_jax.env import scenario as scenario_mod
+    from terranav_jax.env import ugv_env
+    from terranav_jax.env.distribution import distribution
+    from terranav_jax.env.sensors import SensorConfig
+
+    flat = [scenario_mod.load_scenario(n) for n in ("flat_open", "flat_obstacle")]
+    rough = [scenario_mod.load_scenario(n) for n in ("rugged_open", "test_c_pit")]
+    assert all(map(scenario_mod.has_flat_terrain, flat)) and not any(map(scenario_mod.has_flat_terrain, rough))
+    mixed = distribution("mix", "", [(1.0, flat[1], flat[1]), (1.0, rough[0], rough[0])])
+    assert not scenario_mod.has_flat_terrain(mixed)  # one member with relief is enough
+
+    config = ugv_env.EnvConfig(sensors=SensorConfig.make(("depth",)))
+    plane_env = make_env("flat_obstacle", config=config)
+    assert plane_env.sensors.depth.method == plane_env.sensors.collision.method == "plane"
+    assert make_env("rugged_open", config=config).sensors.depth.method == "columns"
+    monkeypatch.setattr(ugv_env, "has_flat_terrain", lambda sc: False)
+    field_env = make_env("flat_obstacle", config=config)
+    assert field_env.sensors.depth.method == "columns"
+
+    def run(env):
+        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+        state = reset(jax.random.split(jax.random.PRNGKey(4), N))
+        frames = [state.obs["depth"]]
+        for _ in range(10):
+            state = step(state, jnp.zeros((N,), jnp.int32) + env.num_actions // 2)
+            frames.append(state.obs["depth"])
+        return np.asarray(jnp.stack(frames), np.float32), np.asarray(state.metrics["d_obs"])
+
+    (a, d_a), (b, d_b) = run(plane_env), run(field_env)
+    assert (np.abs(a - b) <= 2e-2).mean() >= 0.999  # float16 frames; grazing pixels at max range aside
+    np.testing.assert_allclose(d_a, d_b, atol=2e-3)
+    assert (a < 5.0).any()  # the images see obstacles and ground, not only sky
+
+
 def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
     state = flat_env.reset(jax.random.PRNGKey(6))
     # Overturn: lay the chassis on its side (roll 90 degrees).

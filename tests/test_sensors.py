@@ -214,6 +214,32 @@ def test_depth_band_flat_ground_and_obstacle_distance():
     assert abs(d_obs - (4.0 - 0.3 - 1.42)) < 0.02, d_obs
 
 
+def test_plane_caster_on_flat_fields_equals_mj_ray_and_the_columns_caster():
+    """method="plane" (what the env renders on scenarios without relief) on flat fields at two
+    heights, tilted cameras and positions near the edge (rays that leave the field miss):
+    mj_ray's image, and the columns caster's, for depth and the shaded image."""
+    plane = DepthConfig(method="plane", obstacle_kinds=KINDS)
+    columns = DepthConfig(obstacle_kinds=KINDS)
+    depth = jax.jit(lambda cfg, *a: render_depth(cfg, *a), static_argnums=0)
+    poses = [((1.0, -2.0), 0.3, 0.0, 0.0), ((17.5, 3.0), 0.2, 8.0, -15.0), ((-16.0, -17.0), 3.6, -20.0, 12.0)]
+    for z0 in (0.5, 1.5):
+        obs = _one_obstacle(CYLINDER, (4.5, -2.0, z0 + 0.5), (0.3, 0.3, 1.0))
+        hf, _ = _flat_world(z0, obs)
+        for (x, y), yaw, pitch, roll in poses:
+            pos = jnp.array([x, y, z0 + RIDE_HEIGHT + 0.05])
+            R = euler_to_xmat(yaw, np.deg2rad(pitch), np.deg2rad(roll))
+            cam = camera_pose(pos, R)
+            img = np.asarray(depth(plane, hf, obs, *cam))
+            ref = oracle.mujoco_depth(plane, *oracle.mujoco_world(hf, obs, pos, R))
+            assert (np.abs(img - ref) <= TOL(ref)).mean() >= 0.9999, (z0, x, y)
+            # the columns caster agrees but for a few grazing pixels at max_range (it misses them)
+            assert (np.abs(img - np.asarray(depth(columns, hf, obs, *cam))) <= 2e-3).mean() >= 0.999
+            rgb_diff = np.abs(np.asarray(rgb_j(plane, hf, obs, *cam)) - np.asarray(rgb_j(columns, hf, obs, *cam)))
+            assert (rgb_diff.max(-1) <= 2e-3).mean() >= 0.999
+            if x > 17.0:  # near the edge: some rays leave the field and see the sky
+                assert (ref >= plane.max_range).any() and (img >= plane.max_range).any()
+
+
 def test_depth_noise_is_optional():
     hf, obs, pos, R = random_world(jax.random.PRNGKey(3))
     cp, cR = camera_pose(pos, R)

@@ -299,6 +299,20 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None, neste
         raise ScenarioError(f"{path.name}: {e}") from None
 
 
+def has_flat_terrain(sc: Scenario) -> bool:
+    """True when every episode's terrain is one plane (z = ground_level everywhere): no
+    roughness and no slopes, boulders, pits or ponds in any member of a distribution, at
+    either end of its ranges. The env's cameras then use the exact ray-plane caster."""
+    ends = [m for _, lo, hi in sc.variants for m in (lo, hi)] or [sc]
+
+    def relief(m: Scenario) -> bool:
+        mounds = any(f.count[1] > 0 and f.height[1] > 0 for f in (m.slopes, m.boulders))
+        hollows = any(f.count[1] > 0 and f.depth[1] > 0 for f in (m.pits, m.ponds))
+        return m.roughness.amplitude > 0 or mounds or hollows
+
+    return not any(relief(m) for m in ends)
+
+
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 

@@ -25,7 +25,7 @@ from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
-from terranav_jax.env.scenario import Scenario, ScenarioParams, to_params
+from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, to_params
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
 
@@ -161,10 +161,15 @@ class UGVEnv:
         self._n_sub = config.substeps
         from terranav_jax.env import sensors
 
-        # every env senses: at least d_obs through the collision camera (sensors/collision.py)
+        # every env senses: at least d_obs through the collision camera (sensors/collision.py);
+        # on a scenario without relief its cameras cast rays at the plane (exact there, and
+        # much cheaper than the height-field walk). `sensors` is what the env really renders.
         sensed = config.sensors
         if sensed is None:
             sensed = sensors.SensorConfig.make((), obstacle_kinds=config.model.obstacle_kinds)
+        if has_flat_terrain(scenario):
+            sensed = sensed.on_flat_terrain()
+        self.sensors = sensed
         self._sense = sensors.make_sense_fn(sensed)
 
     # ------------------------------------------------------------ sizes

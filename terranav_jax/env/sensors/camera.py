@@ -57,7 +57,7 @@ CAMERA_POS = (0.42, 0.0, 0.1)
 CAMERA_ROT = ((0.0, 0.0, -1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
 LIDAR_POS = (0.3, 0.0, 0.15)
 
-METHODS = ("columns", "reference", "exact")
+METHODS = ("columns", "reference", "exact", "plane")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +75,9 @@ class DepthConfig:
         ~210/s. A level camera with ``n_columns == width`` is exact.
       * ``"reference"``: the per-pixel march (64 uniform steps, 5 bisections).
       * ``"exact"``: the per-pixel breakpoint walk (exact, slow; a test oracle).
+      * ``"plane"``: one ray-plane division per pixel; exact, and valid only on a flat field
+        (every vertex at one height). `UGVEnv` switches its cameras to it on scenarios
+        without relief (`scenario.has_flat_terrain`: stages 1 and 2).
     """
 
     height: int = 100

@@ -56,6 +56,7 @@ from terranav_jax.env.sensors.geometry import (
     exact_terrain_ray,
     grid_params,
     obstacle_hit_prepared,
+    plane_terrain_ray,
     prepare_obstacles,
     terrain_height,
     terrain_tri,
@@ -251,16 +252,23 @@ def _token(cam_pos):
     return 1 + (p != p).astype(jnp.int32)
 
 
+def terrain_distance(cfg: DepthConfig, hf, prep, dx, dy, dz):
+    """Ray distance to the terrain of every pixel (BIG where there is no hit), by the config's
+    method (`camera.DepthConfig`)."""
+    ox, oy, oz = prep["cam"][0], prep["cam"][1], prep["cam"][2]
+    if cfg.method == "columns":
+        return _columns_core(cfg, hf, prep, dx, dy, dz)
+    if cfg.method == "plane":
+        return plane_terrain_ray(hf, ox, oy, oz, dx, dy, dz, cfg.max_range)
+    if cfg.method == "reference":
+        return march_terrain(hf, ox, oy, oz, dx, dy, dz, cfg.max_range, cfg.ref_steps, cfg.ref_bisections)
+    return exact_terrain_ray(hf, ox, oy, oz, dx, dy, dz, cfg.max_range)
+
+
 def _core(cfg: DepthConfig, hf, prep, token):
     """(H, W) depth of one prepared image (no noise)."""
     dx, dy, dz = _rays(cfg, prep["R"])
-    ox, oy, oz = prep["cam"][0], prep["cam"][1], prep["cam"][2]
-    if cfg.method == "columns":
-        lam = _columns_core(cfg, hf, prep, dx, dy, dz)
-    elif cfg.method == "reference":
-        lam = march_terrain(hf, ox, oy, oz, dx, dy, dz, cfg.max_range, cfg.ref_steps, cfg.ref_bisections)
-    else:
-        lam = exact_terrain_ray(hf, ox, oy, oz, dx, dy, dz, cfg.max_range)
+    lam = terrain_distance(cfg, hf, prep, dx, dy, dz)
     if "obs" in prep:
         lam_obs = run_once(lambda: obstacle_hit_prepared(prep["obs"], *_rays(cfg, prep["R"]), cfg.obstacle_kinds), token)
         lam = jnp.minimum(lam, lam_obs)

@@ -247,6 +247,23 @@ def grid_crossings(hf: HeightField, ox, oy, ex, ey, max_s: float):
     return (sx_, hx_), (sy_, hy_), (sd_, hd_)
 
 
+def plane_terrain_ray(hf: HeightField, ox, oy, oz, dx, dy, dz, max_range: float):
+    """First hit of unit rays with a FLAT field (every vertex at the height of z[0, 0]).
+
+    On such a field MuJoCo's surface is the plane z = z[0, 0] over the field's rectangle, so a
+    ray's hit is one division: exact there and ~100x cheaper than a walk over the grid. A hit
+    outside the rectangle is a miss (the ray left the field above the surface). Only valid
+    when the field is flat; the env uses it for scenarios without relief
+    (`scenario.has_flat_terrain`). Returns BIG where there is no hit within max_range.
+    """
+    h = hf.z[0, 0]
+    down = dz < -1e-9
+    lam = (h - oz) / jnp.where(down, dz, -1.0)
+    x, y = ox + lam * dx, oy + lam * dy
+    hit = down & (lam >= 0.0) & (lam <= max_range) & (jnp.abs(x) <= hf.half_x) & (jnp.abs(y) <= hf.half_y)
+    return jnp.where(hit, lam, BIG)
+
+
 def exact_terrain_ray(hf: HeightField, ox, oy, oz, dx, dy, dz, max_range: float):
     """Exact first hit (ray distance) of unit rays with the surface, by the breakpoint walk.
 

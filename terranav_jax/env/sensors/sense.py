@@ -79,6 +79,13 @@ class SensorConfig:
     def modalities(self) -> tuple[str, ...]:
         return tuple(m for m in MODALITIES if getattr(self, m) is not None)
 
+    def on_flat_terrain(self) -> "SensorConfig":
+        """The same sensors with every camera (depth, rgb, collision) on the exact ray-plane
+        caster, for worlds whose height field is flat (`scenario.has_flat_terrain`); the same
+        images to float rounding, at a fraction of the cost."""
+        plane = lambda c: None if c is None else dataclasses.replace(c, method="plane")
+        return dataclasses.replace(self, depth=plane(self.depth), rgb=plane(self.rgb), collision=plane(self.collision))
+
 
 def sense(cfg: SensorConfig, hf, obstacles, chassis_pos, chassis_xmat, key=None) -> dict:
     """The enabled modalities for one env (see module doc). ``key`` feeds the point cloud's map

@@ -20,8 +20,7 @@ import numpy as np
 
 from terranav_jax.env.sensors import depth as _depth
 from terranav_jax.env.sensors.camera import DepthConfig
-from terranav_jax.env.sensors.geometry import BIG, exact_terrain_ray, obstacle_hit, terrain_tri
-from terranav_jax.env.sensors.reference import march_terrain
+from terranav_jax.env.sensors.geometry import BIG, obstacle_hit, terrain_tri
 from terranav_jax.env.world import BOX
 
 SUN_DIR = np.array([0.3, 0.2, -1.0]) / np.linalg.norm([0.3, 0.2, -1.0])
@@ -41,12 +40,7 @@ def render_rgb(cfg: DepthConfig, hf, obstacles, cam_pos, cam_xmat):
     prep = _depth.prepare(cfg, hf, None, cam_pos, R)
     dx, dy, dz = _depth._rays(cfg, prep["R"])
     ox, oy, oz = cam_pos[0], cam_pos[1], cam_pos[2]
-    if cfg.method == "columns":
-        lam_t = _depth._columns_core(cfg, hf, prep, dx, dy, dz)
-    elif cfg.method == "reference":
-        lam_t = march_terrain(hf, ox, oy, oz, dx, dy, dz, cfg.max_range, cfg.ref_steps, cfg.ref_bisections)
-    else:
-        lam_t = exact_terrain_ray(hf, ox, oy, oz, dx, dy, dz, cfg.max_range)
+    lam_t = _depth.terrain_distance(cfg, hf, prep, dx, dy, dz)
     lam_t = jnp.where(lam_t <= cfg.max_range, lam_t, BIG)
     # terrain shading
     px, py = ox + lam_t * dx, oy + lam_t * dy
