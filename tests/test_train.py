@@ -664,6 +664,38 @@ def test_shipped_sensor_configs_validate():
     assert non.stages[0].transfer.freeze == () and non.stages[0].transfer.load == {} and non.stages[0].task.scenario == "rugged_obstacle"
 
 
+def test_an_interrupted_stage_waits_for_its_evaluation_compile(tiny, tmp_path, monkeypatch):
+    """Ctrl-C while the greedy evaluation still compiles in its thread: the stage saves and
+    returns only once that compile is done (a process that exits mid-compile is aborted)."""
+    import threading
+
+    from terranav_jax.train import run as run_mod
+
+    class SlowCompile:  # stands in for the Evaluator: a compile that lasts until waited for
+        thread = None
+        done = threading.Event()
+
+        def compile_async(self, *args):
+            self.thread = threading.Thread(target=self.done.wait, args=(60.0,))
+            self.thread.start()
+
+        def compiling(self):
+            return self.thread.is_alive()
+
+        def wait(self):
+            self.done.set()  # (a real compile just ends; this one ends when waited for)
+            self.thread.join()
+
+    fake = SlowCompile()
+    monkeypatch.setattr(run_mod, "evaluator", lambda *args, **kw: fake)
+    _, trainer = tiny
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_episodes=4, eval_every=100 * CHUNK)
+    stop = StopFlag()
+    stop.requested = True
+    out = run_stage(tmp_path / "run", cfg, 0, stop, progress=False, trainer=trainer)
+    assert out["interrupted"] and fake.thread is not None and not fake.compiling()
+
+
 def test_ctrl_c_requests_a_clean_stop_then_aborts():
     import os
     import signal

@@ -78,12 +78,20 @@ class Evaluator:
         self._thread = threading.Thread(target=work, name="eval-compile", daemon=True)
         self._thread.start()
 
-    def __call__(self, params, key, num_episodes: int | None = None) -> dict:
-        num = self.capacity if num_episodes is None else int(num_episodes)
-        args = self._args(params, key, num)
+    def compiling(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def wait(self) -> None:
+        """Until the background compile (if any) is done. A process must not exit while XLA
+        compiles in another thread: the interpreter's shutdown aborts it with a C++ error."""
         if self._thread is not None:
             self._thread.join()
             self._thread = None
+
+    def __call__(self, params, key, num_episodes: int | None = None) -> dict:
+        num = self.capacity if num_episodes is None else int(num_episodes)
+        args = self._args(params, key, num)
+        self.wait()
         out = None
         if self.compiled is not None and self._error is None:
             try:

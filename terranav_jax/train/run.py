@@ -159,8 +159,10 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
 
     best = BestParams(stage_dir) if sel.select_best else None
 
+    greedy = None
     if sel.eval_episodes:  # compile the greedy evaluation in a thread while training runs
-        evaluator(trainer.env, trainer.net, sel.eval_episodes).compile_async(state.full_params(), eval_key(cfg, index))
+        greedy = evaluator(trainer.env, trainer.net, sel.eval_episodes)
+        greedy.compile_async(state.full_params(), eval_key(cfg, index))
 
     bar = None
     if progress:
@@ -234,6 +236,10 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         logger.close()
         print(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}",
               file=sys.stderr, flush=True)
+        if greedy is not None and greedy.compiling():  # exiting mid-compile aborts the process
+            print("[train] waiting for the evaluation's background compile to finish before exiting",
+                  file=sys.stderr, flush=True)
+            greedy.wait()
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
     if best is not None:  # the last parameters compete too, on the same validation episodes
