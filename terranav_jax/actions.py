@@ -41,7 +41,7 @@ loop bounds would instead keep nothing. Also note that
 the v = 0 group (turning on the spot) is a single point at the origin for every w, so it
 is always covered by the next group and never survives: there is no stop action.
 
-**A second reading, ``reading="fastest_first"``** (our option, `LatticeConfig.reading`):
+**A second reading, ``reading="fastest_first"``** (the default, `LatticeConfig.reading`):
 the groups are pruned one at a time from the fastest down, and a candidate is dropped only
 when a trajectory *already kept* (of a faster group) covers it by the same test. The v_max
 group is kept whole; a slower arc goes when a kept faster arc of similar curvature covers
@@ -79,9 +79,9 @@ class LatticeConfig:
     dt: float = 0.01
     overlap_radius: float = 0.05  # metres
     overlap_threshold: float = 0.95  # fraction of a trajectory's points
-    # "simultaneous": every candidate tested against all others (Algorithm 1 as written);
-    # "fastest_first": groups pruned fastest first, only kept arcs cover (module doc)
-    reading: str = "simultaneous"
+    # "fastest_first" (the default): groups pruned fastest first, only kept arcs cover;
+    # "simultaneous": every candidate tested against all others (Algorithm 1 as written; module doc)
+    reading: str = "fastest_first"
 
     def __post_init__(self):
         if self.reading not in READINGS:
@@ -224,7 +224,7 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Algorithm 1: lattice-graph action pruning.")
     parser.add_argument("--plot", metavar="PNG", help="write Fig. 4 (all vs kept trajectories)")
     parser.add_argument("--list", action="store_true", help="print the kept (v, w) pairs")
-    parser.add_argument("--reading", choices=READINGS, default="simultaneous",
+    parser.add_argument("--reading", choices=READINGS, default="fastest_first",
                         help="how Algorithm 1 is read (module doc; default %(default)s)")
     args = parser.parse_args(argv)
     cfg = LatticeConfig(reading=args.reading)

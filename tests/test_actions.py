@@ -92,7 +92,7 @@ def test_radius_test_is_strict():
 def test_paper_grid_keeps_21_full_speed_actions():
     # Pins the documented reading: every v < 1 trajectory is fully covered by a longer one,
     # v = 1 trajectories are at most 95/100 covered and survive.
-    cfg = LatticeConfig()
+    cfg = LatticeConfig(reading="simultaneous")
     acts, trajectories, groups = lattice.candidate_trajectories(cfg)
     counts = lattice.lattice_cover_counts(cfg)  # cached: lattice_actions reuses it
     best_cover = np.where(groups[:, None] != groups[None, :], counts, -1).max(1)
@@ -101,7 +101,7 @@ def test_paper_grid_keeps_21_full_speed_actions():
     assert kept.dtype == np.float32 and kept.shape == (21, 2)
     np.testing.assert_allclose(kept[:, 0], 1.0)
     np.testing.assert_allclose(kept[:, 1], np.arange(-10, 11) * 0.1, atol=1e-6)
-    np.testing.assert_array_equal(lattice.lattice_actions(LatticeConfig()), kept)  # deterministic
+    np.testing.assert_array_equal(lattice.lattice_actions(LatticeConfig(reading="simultaneous")), kept)  # deterministic
 
 
 def test_fastest_first_reading_keeps_tight_slow_turns_only_kept_arcs_cover():
@@ -111,7 +111,7 @@ def test_fastest_first_reading_keeps_tight_slow_turns_only_kept_arcs_cover():
     acts, trajectories, groups = lattice.candidate_trajectories(cfg)
     keep = lattice.keep_mask(cfg)
     assert keep[groups == groups.max()].all()
-    covers = lattice.lattice_cover_counts(LatticeConfig()) > 0.95 * trajectories.shape[1]
+    covers = lattice.lattice_cover_counts(LatticeConfig(reading="simultaneous")) > 0.95 * trajectories.shape[1]
     for i in np.flatnonzero(groups < groups.max()):
         by_kept_faster = covers[i] & keep & (groups > groups[i])
         assert keep[i] == (not by_kept_faster.any()), acts[i]
@@ -120,7 +120,8 @@ def test_fastest_first_reading_keeps_tight_slow_turns_only_kept_arcs_cover():
     assert len(speeds) >= 2 and kept.shape == (27, 2)
     slow = kept[kept[:, 0] < 1.0]
     np.testing.assert_allclose(np.abs(slow[:, 1]), 1.0)  # the slower ones turn tighter than any 1 m/s arc
-    assert set(map(tuple, lattice.lattice_actions(LatticeConfig()))) < set(map(tuple, kept))
+    assert set(map(tuple, lattice.lattice_actions(LatticeConfig(reading="simultaneous")))) < set(map(tuple, kept))
+    np.testing.assert_array_equal(lattice.lattice_actions(), kept)  # the default reading
     with pytest.raises(ValueError, match="reading"):
         LatticeConfig(reading="sideways")
 
@@ -133,8 +134,8 @@ def test_cached_mask_is_read_only():
 
 def test_cli_writes_the_plot_and_prints_the_count(tmp_path, capsys):
     out = tmp_path / "fig4.png"
-    lattice.main(["--plot", str(out)])
+    lattice.main(["--plot", str(out)])  # the default reading, fastest first
     assert out.stat().st_size > 10_000
-    assert "kept 21 of 231" in capsys.readouterr().out
-    lattice.main(["--reading", "fastest_first", "--plot", str(out)])
     assert "kept 27 of 231" in capsys.readouterr().out
+    lattice.main(["--reading", "simultaneous", "--plot", str(out)])
+    assert "kept 21 of 231" in capsys.readouterr().out

@@ -159,7 +159,7 @@ def test_paper_preset_image_path_keeps_7x7_pool():
 def test_default_action_count_is_the_lattice():
     from terranav_jax.actions import lattice_actions
 
-    assert get_preset("cpu").num_actions == len(lattice_actions()) == 21
+    assert get_preset("cpu").num_actions == len(lattice_actions()) == 27  # the fastest-first set
 
 
 # ---------------------------------------------------------------- building blocks

@@ -452,16 +452,29 @@ def test_loaded_encoder_needs_its_sensor_settings():
 def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
     from terranav_jax.train.dqn import stage_env_config
 
-    cfg = load_config(STAGE1, ["lattice_reading=fastest_first"])
-    assert net_config(cfg, cfg.stages[0]).num_actions == 27
-    assert stage_env_config(cfg.stages[0]).lattice_reading == "fastest_first"
-    assert net_config(load_config(STAGE1), load_config(STAGE1).stages[0]).num_actions == 21
+    cfg = load_config(STAGE1, ["lattice_reading=simultaneous"])  # Algorithm 1 as written: 21 arcs
+    assert net_config(cfg, cfg.stages[0]).num_actions == 21
+    assert stage_env_config(cfg.stages[0]).lattice_reading == "simultaneous"
+    default = load_config(STAGE1)  # the fastest-first set: 27
+    assert net_config(default, default.stages[0]).num_actions == 27
+    assert stage_env_config(default.stages[0]).lattice_reading == "fastest_first"
     with pytest.raises(ConfigError, match=r"lattice_reading: must be one of"):
         load_config(STAGE1, ["lattice_reading=backwards"])
     with pytest.raises(ConfigError, match=r"stage2_image\)\.transfer\.load\.policy: stage 'stage1_pose' has other actions"):
-        load_config(CONFIG_DIR / "curriculum.yaml", ["stages.1.lattice_reading=fastest_first"], check_sources=False)
+        load_config(CONFIG_DIR / "curriculum.yaml", ["stages.1.lattice_reading=simultaneous"], check_sources=False)
     with pytest.raises(ConfigError, match=r"net\.num_actions: the action set decides it"):
         load_config(STAGE1, ["net.num_actions=5"])
+
+
+def test_resume_reads_a_key_newer_than_the_checkpoint_as_the_code_did_before_it():
+    from terranav_jax.train.rundir import _stage_defaults, check_resume_config
+
+    current = _stage_defaults()
+    older = {k: v for k, v in current.items() if k not in ("lattice_reading", "goal_range")}
+    # goal_range's default is what the code did before the key; lattice_reading's default changed
+    with pytest.raises(ConfigError, match=r"lattice_reading: 'simultaneous' in the checkpoint, 'fastest_first' now"):
+        check_resume_config(older, current, "s", 10)
+    check_resume_config(older, {**current, "lattice_reading": "simultaneous"}, "s", 10)
 
 
 def test_goal_range_reaches_the_env_and_guards_pose_loads():

@@ -61,7 +61,7 @@ class EnvConfig:
     reward: RewardConfig = RewardConfig()
     drive: DriveConfig = DriveConfig()
     actions: tuple[tuple[float, float], ...] | None = None  # None: the lattice action set
-    lattice_reading: str = "simultaneous"  # which reading of Algorithm 1 (terranav_jax.actions)
+    lattice_reading: str = "fastest_first"  # which reading of Algorithm 1 (terranav_jax.actions)
     auto_reset: bool = True
     terminate_on_strike: bool = True  # chassis touching the ground counts as a collision
     # The pose observation's goal distance d reads min(d, goal_range) (0: unlimited, the paper's

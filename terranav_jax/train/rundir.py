@@ -130,6 +130,10 @@ def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
     return json.loads(json.dumps(record))  # as the checkpoint's JSON meta reads back (lists, not tuples)
 
 
+# stage keys whose default changed after they were added: the value before the key existed
+LEGACY_DEFAULTS = {"lattice_reading": "simultaneous"}
+
+
 @functools.lru_cache(maxsize=1)
 def _stage_defaults() -> dict:
     import json
@@ -143,8 +147,9 @@ def check_resume_config(saved: dict | None, current: dict, where: str, step: int
     in anything but RESUME_MAY_CHANGE."""
     if saved is None:  # a checkpoint from before configs were recorded: the restore checks shapes
         return
-    # a key added to the config since the checkpoint was written reads its default there
-    saved = {**{k: v for k, v in _stage_defaults().items() if k not in saved}, **saved}
+    # a key added to the config since the checkpoint was written reads what the code did
+    # before the key existed: its default, or LEGACY_DEFAULTS where the default has changed
+    saved = {**{k: v for k, v in {**_stage_defaults(), **LEGACY_DEFAULTS}.items() if k not in saved}, **saved}
     changed = sorted(k for k in set(saved) | set(current)
                      if k not in RESUME_MAY_CHANGE and saved.get(k) != current.get(k))
     if changed:

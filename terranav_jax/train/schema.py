@@ -49,7 +49,7 @@ class TaskConfig:
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
-    lattice_reading: str = "simultaneous"  # Algorithm 1 as written, or "fastest_first" (actions.py)
+    lattice_reading: str = "fastest_first"  # or "simultaneous", Algorithm 1 as written (actions.py)
     goal_range: float = 0.0  # the pose observation's goal distance reads at most this (m); 0 = unlimited
 
     def check(self, p: str) -> None:
