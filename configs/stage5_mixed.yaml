@@ -1,9 +1,9 @@
 # A fifth stage (not in the default curriculum): the full network (Pose + Image + Point, R) over
 # a distribution of scenes, configs/scenarios/train_mixed.yaml (rugged_obstacle and five
 # variations, drawn per episode), from a stage-4 result (by default the shipped model's).
-# Measured against the stage 4 it starts from (docs/experiments.md, 2026-12-17 evening): it
-# gains on scattered obstacles and loses on pits, (a)-(e) pooled 0.83 against 0.86, so the
-# default curriculum ends at stage 4.
+# Measured from the model shipped then (one-speed actions; docs/experiments.md, 2026-12-17
+# evening): it gained on scattered obstacles and lost on pits, (a)-(e) pooled 0.83 against 0.86,
+# so the default curriculum ends at stage 4.
 #   python -m terranav_jax.train --config configs/stage5_mixed.yaml [load.policy=runs/<run>/stage4_full ...]
 name: stage5_mixed
 seed: 0

@@ -477,6 +477,39 @@ def test_resume_reads_a_key_newer_than_the_checkpoint_as_the_code_did_before_it(
     check_resume_config(older, {**current, "lattice_reading": "simultaneous"}, "s", 10)
 
 
+def test_a_stage_loading_from_another_run_is_checked_against_that_runs_config(tmp_path):
+    """A load source outside the run (a model folder, another run's stage) is checked as an
+    in-run stage is, from its run's config.yaml, before anything compiles; a saved config that
+    predates a key reads it as the code did then (LEGACY_DEFAULTS)."""
+    import shutil
+
+    from terranav_jax.train.rundir import read_config
+
+    shipped = CONFIG_DIR.parent / "models" / "curriculum-cpu"
+    model = tmp_path / "model"
+    shutil.copytree(shipped, model)
+    five = CONFIG_DIR / "stage5_mixed.yaml"
+    src = model / "stage4_full"
+    load = f"load={{pose: '{src}', image: '{src}', point: '{src}', policy: '{src}'}}"
+    cfg = load_config(five, [load])
+    assert cfg.stages[0].transfer.load["policy"] == str(src)
+    with pytest.raises(ConfigError, match=r"transfer\.load\.policy: stage 'stage4_full' has other actions \(lattice_reading "
+                                          r"'fastest_first', here 'simultaneous'\)"):
+        load_config(five, [load, "lattice_reading=simultaneous"])
+    with pytest.raises(ConfigError, match=r"transfer\.load\.pose: stage 'stage4_full' saw the goal distance up to "
+                                          r"goal_range 0\.0, here 15\.0"):
+        load_config(five, [load, "goal_range=15"])
+    with pytest.raises(ConfigError, match=r"transfer\.load\.point: .* other sensors\.points settings \(frame"):
+        load_config(five, [load, "sensors.points.frame=heading"])
+    # the same folder's config written before lattice_reading existed: its actions were Algorithm 1 as written
+    text = (model / "config.yaml").read_text()
+    (model / "config.yaml").write_text("\n".join(l for l in text.splitlines() if "lattice_reading" not in l) + "\n")
+    assert {s.task.lattice_reading for s in read_config(model).stages} == {"simultaneous"}
+    with pytest.raises(ConfigError, match=r"load\.policy: stage 'stage4_full' has other actions \(lattice_reading "
+                                          r"'simultaneous', here 'fastest_first'\)"):
+        load_config(five, [load])
+
+
 def test_goal_range_reaches_the_env_and_guards_pose_loads():
     from terranav_jax.train.dqn import stage_env_config
 

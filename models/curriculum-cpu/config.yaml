@@ -1,6 +1,6 @@
-name: curriculum
+name: curriculum_ff
 seed: 0
-out_dir: /work/runs
+out_dir: runs
 net_preset: cpu
 net: {}
 tensorboard: true
@@ -15,7 +15,8 @@ stages:
     r_goal: 500.0
     r_overturn: 0.0
     wheel_contact: mjx
-    lattice_reading: simultaneous
+    lattice_reading: fastest_first
+    goal_range: 0.0
   transfer:
     load: {}
     freeze: []
@@ -69,7 +70,8 @@ stages:
     r_goal: 1000.0
     r_overturn: 0.0
     wheel_contact: mjx
-    lattice_reading: simultaneous
+    lattice_reading: fastest_first
+    goal_range: 0.0
   transfer:
     load:
       pose: stage1_pose
@@ -130,7 +132,8 @@ stages:
     r_goal: 1000.0
     r_overturn: -100.0
     wheel_contact: mjx
-    lattice_reading: simultaneous
+    lattice_reading: fastest_first
+    goal_range: 0.0
   transfer:
     load:
       pose: stage1_pose
@@ -191,7 +194,8 @@ stages:
     r_goal: 1000.0
     r_overturn: -100.0
     wheel_contact: mjx
-    lattice_reading: simultaneous
+    lattice_reading: fastest_first
+    goal_range: 0.0
   transfer:
     load:
       pose: stage1_pose

@@ -11,24 +11,59 @@ from terranav_jax.train.config import NAME_RE, NET_MODULES, ConfigError, RunConf
 from terranav_jax.train.resolve import SENSOR_OF, net_config, resolve_sensors, sensor_config
 
 
-def _check_same_sensor(cfg: RunConfig, stage: StageConfig, source: StageConfig, module: str, path: str) -> None:
+def _check_same_sensor(cfg: RunConfig, stage: StageConfig, source_cfg: RunConfig, source: StageConfig,
+                       module: str, path: str) -> None:
     """A loaded encoder must see what it was trained on: the stage and the stage it loads
     `module` from must resolve the same settings for that module's sensor (e.g. the point
     cloud's `frame` or `box_forward`). Batching knobs (`*_chunk`) may differ."""
     name = SENSOR_OF[module]
 
-    def settings(st):
-        resolved = resolve_sensors(cfg, st)
+    def settings(run, st):
+        resolved = resolve_sensors(run, st)
         sub = dict(resolved.get(name) or {})
-        return {"preset": resolved.get("preset", cfg.net_preset),
+        return {"preset": resolved.get("preset", run.net_preset),
                 **{k: v for k, v in sub.items() if not str(k).endswith("chunk")}}
 
-    mine, theirs = settings(stage), settings(source)
+    mine, theirs = settings(cfg, stage), settings(source_cfg, source)
     if mine != theirs:
         diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k, "(default)") != theirs.get(k, "(default)"))
         shown = ", ".join(f"{k}: {theirs.get(k, '(default)')!r} there, {mine.get(k, '(default)')!r} here" for k in diff)
         raise ConfigError(f"{path}: stage {source.name!r} trained its {module!r} encoder on other "
                           f"sensors.{name} settings ({shown}); give both stages the same sensors.{name}")
+
+
+def _check_source(key: str, module: str, cfg: RunConfig, stage: StageConfig, source_cfg: RunConfig,
+                  source: StageConfig) -> None:
+    """What a stage may load `module` from: a stage that has it, trained on the same sensor
+    settings, the same goal distance range (pose, policy) and the same actions (policy)."""
+    task, theirs = stage.task, source.task
+    if module != "policy" and module not in theirs.modalities:
+        raise ConfigError(f"{key}: stage {source.name!r} has no {module!r} module "
+                          f"(its modalities: {list(theirs.modalities)})")
+    if module in SENSOR_OF:
+        _check_same_sensor(cfg, stage, source_cfg, source, module, key)
+    if module in ("pose", "policy") and theirs.goal_range != task.goal_range:
+        raise ConfigError(f"{key}: stage {source.name!r} saw the goal distance up to goal_range "
+                          f"{theirs.goal_range}, here {task.goal_range}; give both stages the same goal_range")
+    if module == "policy" and theirs.lattice_reading != task.lattice_reading:
+        raise ConfigError(f"{key}: stage {source.name!r} has other actions (lattice_reading "
+                          f"{theirs.lattice_reading!r}, here {task.lattice_reading!r}); its Q head cannot be loaded")
+
+
+def _source_stage(path: Path) -> tuple[RunConfig, StageConfig] | None:
+    """The run config and stage of a stage directory outside this run (`<run>/<stage>` or
+    `<run>/<stage>/restart_<k>`, a model folder too), from the run's config.yaml; None when there
+    is none to read (a bare checkpoint folder: nothing to check it against)."""
+    from terranav_jax.train.rundir import read_config
+
+    for stage_dir in (path, path.parent):
+        if (stage_dir.parent / "config.yaml").exists():
+            source_cfg = read_config(stage_dir.parent)
+            for source in source_cfg.stages:
+                if source.name == stage_dir.name:
+                    return source_cfg, source
+            return None
+    return None
 
 
 def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: float = 0.6) -> None:
@@ -103,22 +138,9 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                                   f"{modules})")
             if src in names:
                 j = names.index(src)
-                source = cfg.stages[j]
                 if j >= i:
                     raise ConfigError(f"{p}.transfer.load.{m}: stage {src!r} does not run before this one")
-                if m != "policy" and m not in source.task.modalities:
-                    raise ConfigError(f"{p}.transfer.load.{m}: stage {src!r} has no {m!r} module "
-                                      f"(its modalities: {list(source.task.modalities)})")
-                if m in SENSOR_OF:
-                    _check_same_sensor(cfg, st, source, m, f"{p}.transfer.load.{m}")
-                if m in ("pose", "policy") and source.task.goal_range != task.goal_range:
-                    raise ConfigError(f"{p}.transfer.load.{m}: stage {src!r} saw the goal distance up to "
-                                      f"goal_range {source.task.goal_range}, here {task.goal_range}; give both "
-                                      f"stages the same goal_range")
-                if m == "policy" and source.task.lattice_reading != task.lattice_reading:
-                    raise ConfigError(f"{p}.transfer.load.policy: stage {src!r} has other actions (lattice_reading "
-                                      f"{source.task.lattice_reading!r}, here {task.lattice_reading!r}); its Q head "
-                                      f"cannot be loaded")
+                _check_source(f"{p}.transfer.load.{m}", m, cfg, st, cfg, cfg.stages[j])
             elif check_sources:
                 path = Path(src)
                 if not stage_dir_has_checkpoint(path):
@@ -126,6 +148,9 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                         f"{p}.transfer.load.{m}: no checkpoint at {str(path)!r} (expected a stage directory "
                         f"<run>/<stage> with checkpoints/; train that stage first, or set "
                         f"stages.{st.name}.transfer.load.{m}=PATH)")
+                found = _source_stage(path)
+                if found is not None:
+                    _check_source(f"{p}.transfer.load.{m}", m, cfg, st, *found)
         if len(set(task.modalities) - {"pose"}) > 0:
             sensor_config(tuple(m for m in task.modalities if m != "pose"), st.sensors)
 
