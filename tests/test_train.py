@@ -479,8 +479,7 @@ def test_resume_reads_a_key_newer_than_the_checkpoint_as_the_code_did_before_it(
 
 def test_a_stage_loading_from_another_run_is_checked_against_that_runs_config(tmp_path):
     """A load source outside the run (a model folder, another run's stage) is checked as an
-    in-run stage is, from its run's config.yaml, before anything compiles; a saved config that
-    predates a key reads it as the code did then (LEGACY_DEFAULTS)."""
+    in-run stage is, from its run's config.yaml, before anything compiles."""
     import shutil
 
     from terranav_jax.train.rundir import read_config
@@ -501,9 +500,9 @@ def test_a_stage_loading_from_another_run_is_checked_against_that_runs_config(tm
         load_config(five, [load, "goal_range=15"])
     with pytest.raises(ConfigError, match=r"transfer\.load\.point: .* other sensors\.points settings \(frame"):
         load_config(five, [load, "sensors.points.frame=heading"])
-    # the same folder's config written before lattice_reading existed: its actions were Algorithm 1 as written
+    # a model of the other action set (as the one-speed model shipped before) cannot be loaded as the policy
     text = (model / "config.yaml").read_text()
-    (model / "config.yaml").write_text("\n".join(l for l in text.splitlines() if "lattice_reading" not in l) + "\n")
+    (model / "config.yaml").write_text(text.replace("lattice_reading: fastest_first", "lattice_reading: simultaneous"))
     assert {s.task.lattice_reading for s in read_config(model).stages} == {"simultaneous"}
     with pytest.raises(ConfigError, match=r"load\.policy: stage 'stage4_full' has other actions \(lattice_reading "
                                           r"'simultaneous', here 'fastest_first'\)"):

@@ -69,10 +69,8 @@ def read_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
     except files.RunFileError as e:
         raise ConfigError(str(e)) from None
     if isinstance(data, dict) and isinstance(data.get("stages"), list):
-        # a run written before the config had sections names each stage key alone: nest them;
-        # a key it lacks reads what the code did before the key existed (LEGACY_DEFAULTS)
-        legacy = _with_legacy_defaults if "defaults" not in data else (lambda st: st)  # saved: resolved
-        data = {**data, "stages": [legacy(nest_stage(s)) if isinstance(s, dict) else s for s in data["stages"]]}
+        # a run written before the config had sections names each stage key alone: nest them
+        data = {**data, "stages": [nest_stage(s) if isinstance(s, dict) else s for s in data["stages"]]}
     try:
         return build_config(apply_overrides(data, overrides or []))
     except ConfigError as e:
@@ -134,21 +132,6 @@ def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:
 
 # stage keys whose default changed after they were added: the value before the key existed
 LEGACY_DEFAULTS = {"lattice_reading": "simultaneous"}
-
-
-def _with_legacy_defaults(stage: dict) -> dict:
-    """A saved stage mapping (in sections) with LEGACY_DEFAULTS for the keys it does not name."""
-    from terranav_jax.train.config import SECTION_OF
-
-    flat = flat_stage(stage)
-    missing = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in flat}
-    if not missing:
-        return stage
-    out = {**stage}
-    for key, value in missing.items():
-        section = SECTION_OF[key]
-        out[section] = {**(out.get(section) or {}), key: value}
-    return out
 
 
 @functools.lru_cache(maxsize=1)
