@@ -6,7 +6,8 @@
 #   python -m terranav_jax.report.reproduce [--seeds 0] [--rows pose_point] [--dry-run]
 #
 # Keys: out (run folders <out>/<row>-s<seed>/ and <out>/evaluations/), report (where results.json
-# and RESULTS.md go), seeds, episodes_per_scene, eval_seed (the evaluation worlds' seed), scenes
+# and RESULTS.md go), archive (where each finished row is kept in small form for a fresh checkout:
+# its logs, evaluations and the parameters other rows load; report/archive.py), seeds, episodes_per_scene, eval_seed (the evaluation worlds' seed), scenes
 # (default evaluation scenes: the test scenes (a)-(e)), rows. A row: name, config (a training
 # config) or policy (straight / random: no training), overrides (key=value as on the train
 # command line; {row} is that earlier row's run folder at the same seed), results (table IV / VI /
@@ -14,6 +15,7 @@
 # run '<row>' or stage '<row>/<stage>' whose budget this one must reach).
 out: runs/reproduce
 report: docs/report
+archive: docs/report/runs
 seeds: [0, 1, 2]
 episodes_per_scene: 100
 eval_seed: 0

@@ -8,7 +8,9 @@ chunk) as two rows, the second loading the first's pose module, over two seeds, 
 """
 
 import json
+import shutil
 
+import chex
 import numpy as np
 import pytest
 import yaml
@@ -17,12 +19,16 @@ from tiny import tiny_data
 from terranav_jax import metrics as M
 from terranav_jax.report import plan as P
 from terranav_jax.report import reproduce as R
+from terranav_jax.train import checkpoint as ckpt
+from terranav_jax.train.config import to_dict
+from terranav_jax.train.rundir import read_config
+from terranav_jax.train.validate import validate
 
 EPISODES = 2
 
 
 def _write_plan(tmp, rows, **top) -> str:
-    data = {"out": str(tmp / "runs"), "report": str(tmp / "report"), "seeds": [0, 1],
+    data = {"out": str(tmp / "runs"), "report": str(tmp / "report"), "archive": str(tmp / "archive"), "seeds": [0, 1],
             "episodes_per_scene": EPISODES, "scenes": [str(tmp / "short.yaml")], "rows": rows, **top}
     path = tmp / "plan.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -96,6 +102,37 @@ def test_a_second_call_redoes_nothing(reproduced, monkeypatch):
     again = R.reproduce(plan, log=lambda *_: None)
     assert [p.stat().st_mtime_ns for p in sorted((plan.out / "evaluations").glob("*.json"))] == stamps
     assert json.loads(again["json"].read_text()) == results
+
+
+def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, monkeypatch):
+    plan, out, results = reproduced
+    # archived small: logs and results, no training state; parameters where another row loads them
+    first, second = plan.archived_dir("first", 0), plan.archived_dir("second", 0)
+    assert (first / "config.yaml").exists() and (first / "a" / "episodes.csv").exists()
+    assert (first / "a" / "done.json").exists() and (second / "a" / "done.json").exists()
+    steps = ckpt.complete_steps(first / "a" / "checkpoints")  # `second` loads {first}/a: its parameters
+    assert len(steps) == 1 and ckpt.read_meta(first / "a", steps[0])["exported"]  # alone (no replay, no optimiser)
+    assert not (second / "a" / "checkpoints").exists()
+    chex.assert_trees_all_equal(ckpt.load_params(first / "a"), ckpt.load_params(plan.live_dir("first", 0) / "a"))
+    saved = to_dict(read_config(plan.live_dir("second", 0)))  # made with the training folder's path
+    aside = plan.out.with_name("runs-aside")
+    shutil.move(plan.out, aside)  # a fresh checkout: no training folders, no evaluations under out
+    try:
+        assert plan.run_dir("first", 0) == first and P.run_state(plan, plan.row("second"), 1) == "done"
+        cfg = P.row_config(plan, plan.row("second"), 0)  # its sources are filled in from the archive
+        assert cfg.stages[0].transfer.load["pose"] == str(first / "a")
+        validate(cfg, check_sources=True)  # the archived stage is a load source like any other
+        assert R._comparable(plan, saved) == R._comparable(plan, to_dict(cfg))  # the same run either way
+        from terranav_jax import evaluate as E
+
+        monkeypatch.setattr(R, "train_row", lambda *a, **k: pytest.fail("an archived run was trained again"))
+        monkeypatch.setattr(E, "evaluate", lambda *a, **k: pytest.fail("an archived evaluation was run again"))
+        again = R.reproduce(plan, log=lambda *_: None)
+        assert json.loads(again["json"].read_text()) == results  # the same tables, curves and budgets
+        assert not plan.out.exists() or not any(plan.out.rglob("*.json"))
+    finally:
+        shutil.rmtree(plan.out, ignore_errors=True)
+        shutil.move(aside, plan.out)
 
 
 def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):

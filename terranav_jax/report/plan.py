@@ -7,6 +7,12 @@ run or stage it is compared with). Each row trains once per seed, in plan order,
 `<out>/<row>-s<seed>/`. In overrides `{row}` is the run folder of an earlier row at the same
 seed (e.g. `load.pose={curriculum}/stage1_pose`).
 
+Archive (`archive`, default docs/report/runs): a finished row's run is copied there in small
+form (config, logs, done.json, the parameters of the stages other rows load) with its
+evaluations, so that a fresh checkout has every finished row: `run_dir` and `evaluation_path`
+read the working copy under `out` when it exists and the archived one otherwise
+(`report/archive.py`).
+
 Budgets: a stage's env steps are num_envs x iterations x restarts (every restart is paid for);
 a run's are the sum over its stages. A learned result whose budget is below its reference's
 (`reference: curriculum/stage4_full` or `reference: curriculum`, the whole run) is refused
@@ -62,17 +68,30 @@ class Plan:
     path: Path
     out: Path
     report: Path
+    archive: Path  # where finished rows are kept in the repository (report/archive.py)
     seeds: tuple[int, ...]  # the seeds this call works on (--seeds)
     episodes_per_scene: int
     eval_seed: int
     rows: tuple[Row, ...]
     planned_seeds: tuple[int, ...] = ()  # the plan file's seeds: what results.json is complete against
+    every_row: tuple[Row, ...] = ()  # the plan file's rows (`rows` may be narrowed by --rows)
 
     def row(self, name: str) -> Row:
         return next(r for r in self.rows if r.name == name)
 
-    def run_dir(self, row: str, seed: int) -> Path:
+    def live_dir(self, row: str, seed: int) -> Path:
+        """The row's training folder (large: replay, optimiser state), under `out`."""
         return self.out / f"{row}-s{seed}"
+
+    def archived_dir(self, row: str, seed: int) -> Path:
+        """The row's archived run (small, in the repository), under `archive`."""
+        return self.archive / f"{row}-s{seed}"
+
+    def run_dir(self, row: str, seed: int) -> Path:
+        """The training folder when it exists, else the archived run when that exists, else the
+        training folder to be made."""
+        live, kept = self.live_dir(row, seed), self.archived_dir(row, seed)
+        return kept if not (live / "config.yaml").exists() and (kept / "config.yaml").exists() else live
 
     def overrides(self, row: Row, seed: int) -> list[str]:
         """The row's overrides with `{row}` placeholders filled in, then its seed and name."""
@@ -99,7 +118,7 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
         raise PlanError(str(e)) from None
     if not isinstance(data, dict):
         raise PlanError(f"{path}: expected a mapping with out, report, seeds, episodes_per_scene, rows")
-    known = {"out", "report", "seeds", "episodes_per_scene", "eval_seed", "scenes", "rows"}
+    known = {"out", "report", "archive", "seeds", "episodes_per_scene", "eval_seed", "scenes", "rows"}
     for k in data:
         if k not in known:
             _fail(path, k, f"unknown key (known: {', '.join(sorted(known))})")
@@ -119,8 +138,9 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
     for i, r in enumerate(raw):
         parsed.append(_row(path, f"rows[{i}]", r, default_scenes, [p.name for p in parsed]))
     plan = Plan(path=path, out=Path(data.get("out", "runs/reproduce")), report=Path(data.get("report", "docs/report")),
+                archive=Path(data.get("archive", "docs/report/runs")),
                 seeds=seeds, episodes_per_scene=n, eval_seed=int(data.get("eval_seed", 0)), rows=tuple(parsed),
-                planned_seeds=tuple(dict.fromkeys(planned + seeds)))
+                planned_seeds=tuple(dict.fromkeys(planned + seeds)), every_row=tuple(parsed))
     if rows is not None:
         plan = _narrow(plan, rows)
     check_budgets(plan)
@@ -251,9 +271,16 @@ def run_state(plan: Plan, row: Row, seed: int) -> str:
     return "done" if all((run_dir / s.name / "done.json").exists() for s in cfg.stages) else "partial"
 
 
-def evaluation_path(plan: Plan, row: Row, stage: str, seed: int, scene: str) -> Path:
+def evaluation_name(plan: Plan, row: Row, stage: str, seed: int, scene: str) -> str:
     who = f"{row.name}-s{seed}-{stage}" if row.learned else row.name
-    return plan.out / "evaluations" / f"{who}-{scene}-n{plan.episodes_per_scene}-e{plan.eval_seed}.json"
+    return f"{who}-{scene}-n{plan.episodes_per_scene}-e{plan.eval_seed}.json"
+
+
+def evaluation_path(plan: Plan, row: Row, stage: str, seed: int, scene: str) -> Path:
+    """The evaluation's JSON under `out`, or the archived one when only that exists."""
+    name = evaluation_name(plan, row, stage, seed, scene)
+    live, kept = plan.out / "evaluations" / name, plan.archive / "evaluations" / name
+    return kept if not live.exists() and kept.exists() else live
 
 
 def check_budgets(plan: Plan) -> None:

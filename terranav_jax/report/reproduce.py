@@ -6,7 +6,10 @@ them, and write `results.json` and `RESULTS.md` (Tables IV, VI and VII with thei
 
 It is resumable and skips finished work: a row's run folder `<out>/<row>-s<seed>/` whose every
 stage has its done.json is not trained again, an unfinished one continues from its checkpoints
-(`train.run.run` on that folder), and an evaluation whose JSON exists is read, not rerun. A run
+(`train.run.run` on that folder), and an evaluation whose JSON exists is read, not rerun. A
+finished row is archived in small form (`report/archive.py`: logs, evaluations and the
+parameters other rows load) into the plan's `archive` folder, which the repository keeps, so a
+fresh checkout skips it too. A run
 folder made with another config than the plan's (name and out_dir aside) is refused by name.
 Ctrl-C stops after the current training chunk; running the same command again continues.
 Seeds go outermost, so that a first complete seed comes before the others.
@@ -30,8 +33,19 @@ class Stopped(Exception):
     """Training was interrupted (Ctrl-C / SIGTERM): the run was saved and can be continued."""
 
 
-def _comparable(cfg_dict: dict) -> dict:
-    return {k: v for k, v in cfg_dict.items() if k not in ("name", "out_dir")}
+def _comparable(plan: Plan, cfg_dict: dict) -> dict:
+    """The config without its name and out_dir, a load source in the archive read as the same
+    run's training folder (a row's sources are filled in from whichever of the two exists)."""
+    kept, live = f"{plan.archive}/", f"{plan.out}/"
+
+    def same(v):
+        if isinstance(v, dict):
+            return {k: same(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [same(x) for x in v]
+        return live + v[len(kept):] if isinstance(v, str) and v.startswith(kept) else v
+
+    return same({k: v for k, v in cfg_dict.items() if k not in ("name", "out_dir")})
 
 
 def train_row(plan: Plan, row: Row, seed: int, log=print) -> None:
@@ -45,7 +59,7 @@ def train_row(plan: Plan, row: Row, seed: int, log=print) -> None:
     run_dir = plan.run_dir(row.name, seed)
     if (run_dir / "config.yaml").exists():  # compared as read back: keys added since read their defaults
         saved = to_dict(read_config(run_dir))
-        if _comparable(saved) != _comparable(to_dict(cfg)):
+        if _comparable(plan, saved) != _comparable(plan, to_dict(cfg)):
             raise PlanError(f"{run_dir}: made with another config than {plan.path}'s row {row.name!r}; move it "
                             f"away to train the row again")
     try:
@@ -88,6 +102,7 @@ def evaluate_row(plan: Plan, row: Row, seed: int, log=print) -> list[Path]:
 
 def reproduce(plan: Plan, train: bool = True, log=print) -> dict:
     """Trains, evaluates and writes results.json + RESULTS.md for whatever is finished."""
+    from terranav_jax.report.archive import archive_row
     from terranav_jax.report.results import write_results
 
     t0 = time.time()
@@ -103,6 +118,7 @@ def reproduce(plan: Plan, train: bool = True, log=print) -> dict:
                         continue
                     train_row(plan, row, seed, log)
                 evaluate_row(plan, row, seed, log)
+                archive_row(plan, row, seed)  # before any row loads it: a fresh checkout has it
                 write_results(plan)  # each finished row lands in the tables at once
     finally:  # whatever finished is in the tables, also after a Ctrl-C or an error
         out = write_results(plan)

@@ -26,11 +26,21 @@ class ExportError(ValueError):
     """A bad source or destination: one line naming it."""
 
 
+def export_params(stage_dir, target) -> None:
+    """The parameters of a stage folder's newest checkpoint (its selected ones with select_best)
+    as a params-only checkpoint in the stage folder `target`."""
+    from terranav_jax.train import checkpoint as ckpt_lib
+
+    stage_dir = Path(stage_dir)
+    step = ckpt_lib.complete_steps(stage_dir / "checkpoints")[-1]
+    meta = ckpt_lib.read_meta(stage_dir, step)
+    ckpt_lib.save_params_only(target, step, ckpt_lib.load_params(stage_dir, step), {**meta, "source": str(stage_dir)})
+
+
 def export_model(source, out_dir, stage: str | None = None) -> Path:
     """Writes the model folder of `source` (a run folder: its last stage with a checkpoint, or
     `stage`; or a stage folder) to `out_dir`; returns out_dir."""
     from terranav_jax.policies import EvalError, find_stage
-    from terranav_jax.train import checkpoint as ckpt_lib
 
     try:
         _, st, stage_dir = find_stage(source, stage)
@@ -39,14 +49,11 @@ def export_model(source, out_dir, stage: str | None = None) -> Path:
     out_dir = Path(out_dir)
     if out_dir.exists():
         raise ExportError(f"--out {str(out_dir)!r} exists; remove it or name another folder")
-    step = ckpt_lib.complete_steps(stage_dir / "checkpoints")[-1]
-    params = ckpt_lib.load_params(stage_dir, step)
-    meta = ckpt_lib.read_meta(stage_dir, step)
     tmp = out_dir.with_name(out_dir.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     shutil.copy2(stage_dir.parent / "config.yaml", tmp / "config.yaml")
-    ckpt_lib.save_params_only(tmp / st.name, step, params, {**meta, "source": str(stage_dir)})
+    export_params(stage_dir, tmp / st.name)
     if (stage_dir / "done.json").exists():
         shutil.copy2(stage_dir / "done.json", tmp / st.name / "done.json")
     tmp.rename(out_dir)
