@@ -22,8 +22,10 @@
 # `eval_every` iterations; the best one's parameters become the stage's result (the checkpoint
 # later stages load); the final evaluation runs on separate test episodes. Screens: a
 # 20-episode screen first, and the validation only when the screen is within screen_margin of
-# the best. Restarts: K runs from the same start with their own training keys; the best on
-# validation is kept.
+# the best. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
+# default: too few successes left possible to pass the screen or to reach the best), which keeps
+# the same parameters. Restarts: K runs from the same start with their own training keys; the
+# best on validation is kept.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)

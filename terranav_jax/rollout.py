@@ -2,7 +2,7 @@
 
     fn = make_rollout(env, q_fn, capacity=100, slots=32, keep=4, max_steps=400)
     records, qpos, worlds, loop_steps = fn(params, keys, lanes, n, scenario_params, policy_key,
-                                           stop_stuck=False)
+                                           stop_stuck=False, need=0)
 
 Episode i starts from `env.reset(keys[i], scenario_params with lane = lanes[i])` (lane -1: the
 scenario draws it) and runs greedy steps (argmax of `q_fn(params, obs, key, actions)`) with
@@ -16,6 +16,12 @@ vmapped batch steps on its own), so it is the same whichever slot runs it, whate
 
 `n` is traced (at most `capacity`, the length of `keys`), so every evaluation of one env and
 network (screens of 20 episodes, validations and tests of 100) shares ONE compiled program.
+
+Decided early (`need`, traced; 0: never): the loop also ends as soon as fewer than `need` of
+the `n` episodes can still succeed (n minus the failures so far), so a validation that can no
+longer reach the best's successes, or a screen that can no longer pass, stops there. Its
+records then hold the episodes that finished (`finished`); the others are zero. Which episodes
+those are depends on `slots` (episodes end in the order the slots reach them).
 
 Stuck (our addition, issue 21): an episode is *stuck* at a step when its distance to the goal
 has not fallen by `stuck_progress` metres (default 0.5) within the last `stuck_window` steps
@@ -69,8 +75,9 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
     def start(keys, lanes, sparams):
         return jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
 
-    def run(params, keys, lanes, n, sparams, pkey, stop_stuck=False):
+    def run(params, keys, lanes, n, sparams, pkey, stop_stuck=False, need=0):
         n = jnp.minimum(jnp.asarray(n, jnp.int32), E)
+        need = jnp.asarray(need, jnp.int32)
         stop_stuck = jnp.asarray(stop_stuck, bool)
         first = jnp.arange(S, dtype=jnp.int32)
         states = start(keys[:S], lanes[:S], sparams)
@@ -91,12 +98,12 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         ref, since = states.metrics["distance_to_goal"], jnp.zeros((S,), jnp.int32)
         carry = dict(states=states, ep=ep, waiting=jnp.zeros((S,), bool), next_ep=jnp.minimum(n, S), rec=rec,
                      ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=jnp.zeros((), jnp.int32),
-                     t=jnp.zeros((), jnp.int32), key=pkey)
+                     failed=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32), key=pkey)
         # every episode ends within its max_steps; slots waiting for a reset slot add a few steps
         limit = (E // S + 2) * (T + 1) + E
 
-        def cond(c):
-            return (c["done_count"] < n) & (c["t"] < limit)
+        def cond(c):  # episodes left, and still `need` successes possible
+            return (c["done_count"] < n) & (c["t"] < limit) & (n - c["failed"] >= need)
 
         def body(c):
             states, ep = c["states"], c["ep"]
@@ -157,6 +164,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             left = free - n_take  # episodes not started yet
             return dict(states=states, ep=ep, waiting=need & ~take & (left > 0), next_ep=c["next_ep"] + n_take, rec=r,
                         ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=c["done_count"] + jnp.sum(ends, dtype=jnp.int32),
+                        failed=c["failed"] + jnp.sum(ends & ~(m["success"] & new.done), dtype=jnp.int32),
                         t=c["t"] + 1, key=key)
 
         out = jax.lax.while_loop(cond, body, carry)

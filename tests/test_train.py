@@ -258,7 +258,54 @@ def stuck_steps(distances, window, progress):
     return np.array(out)
 
 
-def test_queue_evaluation_equals_one_env_per_episode(tiny):
+@pytest.fixture(scope="module")
+def rollouts(tiny):
+    """`run(fn, n, stop=False, need=0, sparams=None) -> (records, qpos, worlds, loop_steps)` over the
+    two compiled queue rollouts `one_each` (7 slots for 7 episodes) and `queue` (3 slots)."""
+    from terranav_jax.rollout import make_rollout
+
+    _, trainer = tiny
+    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
+    q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
+    W, P = 4, 0.35  # 12-step episodes at <= 0.1 m a step: some get stuck, some do not
+    fns = {"one_each": make_rollout(trainer.env, q, capacity=7, slots=7, keep=7, stuck_window=W, stuck_progress=P),
+           "queue": make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1, stuck_window=W,
+                                 stuck_progress=P)}
+    key, lanes = jax.random.PRNGKey(8), jnp.full((7,), -1, jnp.int32)
+
+    def run(fn, n, stop=False, need=0, sparams=None):
+        keys = jax.random.split(key, n)
+        keys = jnp.concatenate([keys, jnp.zeros((7 - n,) + keys.shape[1:], keys.dtype)])
+        rec, qpos, worlds, steps = fns[fn](params, keys, lanes, jnp.int32(n), sparams or trainer.env.params,
+                                           jax.random.PRNGKey(0), jnp.asarray(stop), jnp.int32(need))
+        return {k: np.asarray(v[:n]) for k, v in rec.items()}, np.asarray(qpos), worlds, int(steps)
+
+    return trainer, run, W, P
+
+
+def test_a_decided_evaluation_stops_and_keeps_its_finished_episodes(rollouts):
+    """need (traced: the same program): the queue stops once fewer than `need` of the n episodes
+    can still succeed; the episodes that finished by then are exactly those of the whole run."""
+    trainer, run, _, _ = rollouts
+    near = trainer.env.params.replace(distance=jnp.asarray([1.2, 2.4], jnp.float32))  # some reach it in 12 steps
+    whole, _, _, steps = run("queue", 7, sparams=near)
+    wins = int(whole["success"].sum())
+    assert whole["finished"].all() and 0 < wins < 7, whole["success"]
+    reachable, _, _, steps_reachable = run("queue", 7, need=wins, sparams=near)  # never decided before the end
+    for k in whole:
+        np.testing.assert_array_equal(reachable[k], whole[k], err_msg=k)
+    assert steps_reachable == steps
+    for need in (wins + 1, 7):  # decided at the (8 - need)-th failure; 7: at the first
+        lost, _, _, steps_lost = run("queue", 7, need=need, sparams=near)
+        done = lost["finished"]
+        for k in whole:
+            np.testing.assert_array_equal(lost[k][done], whole[k][done], err_msg=k)
+        assert int((done & ~lost["success"]).sum()) >= 8 - need  # fewer than `need` successes were left possible
+        assert steps_lost <= steps
+    assert not done.all() and steps_lost < steps  # the first failure came before the last episodes ended
+
+
+def test_queue_evaluation_equals_one_env_per_episode(rollouts):
     """The rollout's queue (3 slots for 7 episodes, one new episode per step: slots wait) gives
     exactly the per-episode records of one env per episode (7 slots, the evaluator before the
     queue); a 3-episode evaluation served by the same compiled program (capacity 7, traced n)
@@ -266,33 +313,18 @@ def test_queue_evaluation_equals_one_env_per_episode(tiny):
     The stuck record replays from the kept trajectories, and stop_stuck (traced: the same
     program) ends exactly those episodes at the step they became stuck. Two compiled programs
     in all (compiles dominate this test)."""
-    from terranav_jax.rollout import make_rollout
+    trainer, run, W, P = rollouts
 
-    _, trainer = tiny
-    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]
-    q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
-    W, P = 4, 0.35  # 12-step episodes at <= 0.1 m a step: some get stuck, some do not
-    one_each = make_rollout(trainer.env, q, capacity=7, slots=7, keep=7, stuck_window=W, stuck_progress=P)
-    queue = make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1, stuck_window=W, stuck_progress=P)
-    key, lanes = jax.random.PRNGKey(8), jnp.full((7,), -1, jnp.int32)
-
-    def run(fn, n, stop=False):
-        keys = jax.random.split(key, n)
-        keys = jnp.concatenate([keys, jnp.zeros((7 - n,) + keys.shape[1:], keys.dtype)])
-        rec, qpos, worlds, steps = fn(params, keys, lanes, jnp.int32(n), trainer.env.params, jax.random.PRNGKey(0),
-                                      jnp.asarray(stop))
-        return {k: np.asarray(v[:n]) for k, v in rec.items()}, np.asarray(qpos), worlds, int(steps)
-
-    alone, qpos, worlds, _ = run(one_each, 7)
-    queued, _, _, steps = run(queue, 7)
+    alone, qpos, worlds, _ = run("one_each", 7)
+    queued, _, _, steps = run("queue", 7)
     assert alone["finished"].all() and set(alone) == set(queued)
     for k in alone:
         np.testing.assert_array_equal(queued[k], alone[k], err_msg=k)
     assert alone["success"].any() or alone["timeout"].any()
     lengths = alone["episode_length"].astype(int)  # 7 episodes over 3 slots: no slot idles until the slowest ends
     assert lengths.sum() / 3 <= steps <= lengths.sum()
-    few, _, _, _ = run(queue, 3)
-    three, _, _, _ = run(one_each, 3)
+    few, _, _, _ = run("queue", 3)
+    three, _, _, _ = run("one_each", 3)
     for k in three:
         np.testing.assert_array_equal(few[k], three[k], err_msg=k)
     # stuck: replayed from the trajectories (chassis xy to the goal)
@@ -300,7 +332,7 @@ def test_queue_evaluation_equals_one_env_per_episode(tiny):
     since = [stuck_steps(np.linalg.norm(qpos[i, : lengths[i] + 1, :2] - goal[i, :2], axis=-1), W, P) for i in range(7)]
     np.testing.assert_array_equal(alone["stuck"], [s[-1] >= W for s in since])
     assert 0 < alone["stuck"].sum() < 7, alone["stuck"]  # the rule decides something here
-    stopped, _, _, _ = run(one_each, 7, stop=True)
+    stopped, _, _, _ = run("one_each", 7, stop=True)
     first_stuck = [int(np.argmax(s >= W)) + 1 if (s >= W).any() else None for s in since]
     for i in range(7):
         if first_stuck[i] is None:  # never stuck: the same episode
@@ -342,13 +374,24 @@ def test_should_validate_follows_the_screen():
 
     from terranav_jax.train.selection import should_validate
 
-    stage = SimpleNamespace(selection=SimpleNamespace(screen_margin=0.15))
+    from terranav_jax.train.selection import fewest_successes
+
+    stage = SimpleNamespace(selection=SimpleNamespace(screen_margin=0.15, screen_episodes=20, eval_episodes=100,
+                                                      stop_decided=True))
     best = SimpleNamespace(info={"success_rate": 0.8})
+    screen = lambda rate, n=20: {"success_rate": rate, "episodes": n}  # noqa: E731
     assert should_validate(stage, best, None)  # no screening: always
-    assert should_validate(stage, SimpleNamespace(info=None), {"success_rate": 0.0})  # nothing kept yet
-    assert should_validate(stage, None, {"success_rate": 0.0})
-    assert should_validate(stage, best, {"success_rate": 0.65})  # at best - margin
-    assert not should_validate(stage, best, {"success_rate": 0.6})
+    assert should_validate(stage, SimpleNamespace(info=None), screen(0.0))  # nothing kept yet
+    assert should_validate(stage, None, screen(0.0))
+    assert should_validate(stage, best, screen(0.65))  # at best - margin
+    assert not should_validate(stage, best, screen(0.6))
+    assert not should_validate(stage, best, screen(1.0, 5))  # stopped early: decided, it could not pass
+    # stop_decided: the fewest successes that can still pass a screen (13 / 20 = 0.65) or keep a
+    # validation (80 / 100: a tie on success is decided by the mean return); 0 = never stop
+    assert fewest_successes(stage, best, "screen") == 13 and fewest_successes(stage, best, "val") == 80
+    assert fewest_successes(stage, None, "val") == 0 == fewest_successes(stage, SimpleNamespace(info=None), "val")
+    off = SimpleNamespace(selection=SimpleNamespace(**{**vars(stage.selection), "stop_decided": False}))
+    assert fewest_successes(off, best, "val") == 0
 
 
 def test_screening_decides_the_validations(tiny, tmp_path):
@@ -374,6 +417,53 @@ def test_screening_decides_the_validations(tiny, tmp_path):
     assert [int(r["iteration"]) for r in rows if r["split"] == "val"][-1] == 3 * CHUNK  # the last always competes
     # the screen's episodes are their own: a screen repeats on its key, not the validation's
     assert not np.array_equal(np.asarray(screen_key(cfg, 0)), np.asarray(validation_key(cfg, 0)))
+
+
+def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatch):
+    """stop_decided: screens and validations that stop once decided keep exactly the parameters
+    (and the test evaluation) of a stage that runs every episode, with fewer episodes. The
+    evaluations here are a stand-in with outcomes set by (parameters, key, episode) that stops
+    like the rollout (its own test above): in the tiny scene nothing succeeds."""
+    from terranav_jax.rollout import FLAGS
+    from terranav_jax.train import run as run_lib
+
+    _, trainer = tiny
+    ran = []
+
+    def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0):
+        seed = abs(hash((float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(params))),
+                         tuple(np.asarray(key).tolist())))) % 2**32
+        success = np.random.default_rng(seed).random(num) < 0.5
+        finished = np.ones(num, bool)
+        if need:  # the rollout's rule, episodes ending in order
+            failures = np.cumsum(~success)
+            decided = np.nonzero(num - failures < need)[0]
+            if decided.size:
+                finished[decided[0] + 1:] = False
+        ran.append(int(finished.sum()))
+        rec = {k: np.zeros(num, bool) for k in FLAGS + ("stuck",)}
+        rec.update(success=success & finished, timeout=~success & finished, finished=finished)
+        for k in ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance", "final_distance"):
+            rec[k] = np.where(success, 10.0, 1.0).astype(np.float32) * finished
+        return rec
+
+    monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
+    out = {}
+    for stop in (False, True):
+        ran.clear()
+        cfg = tiny_config(tmp_path, iterations=4 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
+                          screen_episodes=4, screen_margin=0.25, stop_decided=stop)
+        result = run_stage(tmp_path / f"stop{stop}", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+        with (tmp_path / f"stop{stop}" / "a" / "evals.csv").open() as f:
+            rows = [(r["split"], int(r["iteration"]), int(r["episodes"])) for r in csv.DictReader(f)]
+        out[stop] = (result, ckpt_lib.load_params(tmp_path / f"stop{stop}" / "a"), rows, sum(ran))
+    (full, full_params, full_rows, full_n), (cut, cut_params, cut_rows, cut_n) = out[False], out[True]
+    assert cut["selected"] == full["selected"] and cut["eval"] == full["eval"]
+    assert leaves_equal(cut_params, full_params)
+    assert [r[:2] for r in cut_rows] == [r[:2] for r in full_rows]  # the same screens and validations ran
+    assert all(r[2] == {"screen": 4, "val": 8, "test": 8}[r[0]] for r in full_rows)
+    assert any(r[2] < {"screen": 4, "val": 8, "test": 8}[r[0]] for r in cut_rows) and cut_n < full_n
+    assert [r for r in cut_rows if r[0] == "test"] == [r for r in full_rows if r[0] == "test"]  # a test runs whole
 
 
 def test_restarts_keep_the_best_validation_run(tiny, tmp_path):

@@ -54,13 +54,14 @@ class Evaluator:
         self._thread = None
         self._error = None
 
-    def _args(self, params, key, num_episodes: int):
+    def _args(self, params, key, num_episodes: int, need: int = 0):
         if not 1 <= num_episodes <= self.capacity:
             raise ValueError(f"num_episodes must be in [1, {self.capacity}], got {num_episodes}")
         keys = jax.random.split(jnp.asarray(key), num_episodes)
         keys = jnp.concatenate([keys, jnp.zeros((self.capacity - num_episodes,) + keys.shape[1:], keys.dtype)])
         lanes = jnp.full((self.capacity,), -1, jnp.int32)
-        return params, keys, lanes, jnp.int32(num_episodes), self.env.params, jax.random.PRNGKey(0)
+        return (params, keys, lanes, jnp.int32(num_episodes), self.env.params, jax.random.PRNGKey(0),
+                jnp.asarray(False), jnp.int32(need))
 
     def compile_async(self, params_like, key_like) -> None:
         """Compile for these shapes in a background thread (e.g. while training runs)."""
@@ -88,9 +89,9 @@ class Evaluator:
             self._thread.join()
             self._thread = None
 
-    def __call__(self, params, key, num_episodes: int | None = None) -> dict:
+    def __call__(self, params, key, num_episodes: int | None = None, need: int = 0) -> dict:
         num = self.capacity if num_episodes is None else int(num_episodes)
-        args = self._args(params, key, num)
+        args = self._args(params, key, num, need)
         self.wait()
         out = None
         if self.compiled is not None and self._error is None:
@@ -116,7 +117,7 @@ def evaluator(env, net, capacity: int, slots: int | None = None) -> Evaluator:
 
 
 def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | None = None,
-                    slots: int | None = None) -> dict[str, np.ndarray]:
+                    slots: int | None = None, need: int = 0) -> dict[str, np.ndarray]:
     """Greedy episodes of `net` (a QNetwork, or a NetConfig) with `params` on `env` (a UGVEnv).
 
     Returns per-episode numpy arrays: the outcome flags (success, collision, overturn,
@@ -124,9 +125,11 @@ def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | No
     travelled (m), speed_mean (m/s), start_distance and final_distance (m), per-term reward
     sums r_dis_sum ... r_rp_sum, and finished (`terranav_jax.metrics.episode_metrics` summarises
 them). `key` is a raw PRNG key. `capacity` (default:
-    num_episodes) is the largest episode count the compiled program serves.
+    num_episodes) is the largest episode count the compiled program serves. With `need` > 0
+    the episodes stop as soon as fewer than `need` of them can still succeed (the rollout's
+    "decided early"); only the `finished` ones are then filled in.
     """
-    records = evaluator(env, net, capacity or num_episodes, slots)(params, key, num_episodes)
+    records = evaluator(env, net, capacity or num_episodes, slots)(params, key, num_episodes, need)
     return {k: np.asarray(v) for k, v in jax.device_get(records).items()}
 
 

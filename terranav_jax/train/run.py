@@ -43,7 +43,7 @@ from terranav_jax.train.keys import eval_key, restart_key, screen_key, validatio
 from terranav_jax.train.logs import StageLogger, describe
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir,
                                        stage_directory, stage_record)
-from terranav_jax.train.selection import BestParams, best_restart, should_validate
+from terranav_jax.train.selection import BestParams, best_restart, fewest_successes, should_validate
 
 
 # ---------------------------------------------------------------- Ctrl-C
@@ -153,9 +153,15 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                               "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s,
                               "stage_config": record})
 
-    def evaluate(num, key):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
-        recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=sel.eval_episodes)
+    def evaluate(num, key, need=0):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
+        recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=sel.eval_episodes,
+                               need=need)  # need > 0: stops once decided; the finished episodes count
+        recs = {k: v[recs["finished"]] for k, v in recs.items()}
         return recs, episode_metrics(recs, control_dt=trainer.env.config.control_dt)
+
+    def decided(summary, num, what):  # an evaluation that stopped early: what it could no longer reach
+        return (f" {what} stopped after {summary['episodes']} of {num} episodes (decided: "
+                f"{summary['episodes'] - round(summary['success_rate'] * summary['episodes'])} failures)")
 
     best = BestParams(stage_dir) if sel.select_best else None
 
@@ -206,16 +212,22 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                     and sel.eval_episodes:
                 msg, screen = f"[{label}] iteration {iteration}: greedy", None
                 if sel.screen_episodes:
-                    _, screen = evaluate(sel.screen_episodes, screen_key(cfg, index))
+                    _, screen = evaluate(sel.screen_episodes, screen_key(cfg, index),
+                                         fewest_successes(stage, best, "screen"))
                     logger.evaluation(iteration, screen, split="screen")
-                    msg += f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes"
+                    msg += (decided(screen, sel.screen_episodes, "screen")
+                            if screen["episodes"] < sel.screen_episodes else
+                            f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes")
                 if should_validate(stage, best, screen):
-                    _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index))
+                    _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index),
+                                          fewest_successes(stage, best, "val"))
                     logger.evaluation(iteration, summary, split="val")
-                    kept = best is not None and best.offer(iteration, summary, state.full_params())
+                    whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
+                    kept = whole and best is not None and best.offer(iteration, summary, state.full_params())
                     msg += ("" if screen is None else ",") + (
                         f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
-                        + (" (best so far: kept)" if kept else ""))
+                        + (" (best so far: kept)" if kept else "") if whole else
+                        decided(summary, sel.eval_episodes, "validation"))
                 else:
                     msg += (f" (under the best validation {best.info['success_rate']:.2f} minus "
                             f"{sel.screen_margin:g}: no validation)")
@@ -243,9 +255,10 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
     if best is not None:  # the last parameters compete too, on the same validation episodes
-        _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index))
+        _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index), fewest_successes(stage, best, "val"))
         logger.evaluation(iteration, summary, split="val")
-        best.offer(iteration, summary, state.full_params())
+        if summary["episodes"] == sel.eval_episodes:  # else decided: it cannot beat the best
+            best.offer(iteration, summary, state.full_params())
         selected = dict(best.info)
         if selected["iteration"] != iteration:
             chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.full_params())))

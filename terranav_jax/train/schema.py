@@ -171,7 +171,11 @@ class SelectionConfig:
     chunk to chunk; this keeps the peak). Screening (our addition): each validation first runs
     on `screen_episodes` separate SCREENING episodes, and the full validation runs only when
     the screen's success rate is at least the best validation so far minus `screen_margin`.
-    Restarts (our addition): the stage trains this many times from the same start with other
+    Decided early (`stop_decided`, our addition): a screen stops as soon as it can no longer
+    pass, and a validation as soon as it can no longer reach the best's success rate (fewer
+    successes left possible than needed, `selection.fewest_successes`); the parameters kept are
+    the same as with every episode run, and such a row of evals.csv counts the episodes that
+    finished. Restarts (our addition): the stage trains this many times from the same start with other
     training keys and keeps the restart best on the shared validation (run.run_restarts)."""
 
     eval_episodes: int = 100  # at the end of the stage; 0 = none
@@ -179,6 +183,7 @@ class SelectionConfig:
     select_best: bool = False
     screen_episodes: int = 0  # 0 = no screen: every evaluation is a full validation
     screen_margin: float = 0.15
+    stop_decided: bool = True  # screens and validations stop once their outcome is decided
     restarts: int = 1
     success_bar: float = 0.0  # the bar for this stage, reported against the test evaluation
 
