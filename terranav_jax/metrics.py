@@ -51,8 +51,14 @@ shorter at the start; ``window=1`` is the raw curve).
   extremes of the smoothed curve in the span, its first and last value there and
   ``end - start``.
 * **Convergence.** Let ``L`` be the mean of the smoothed curve over its final ``tail``
-  fraction of episodes (at least ``window`` episodes) and ``band = tol * (max(s) - min(s))``
-  over the whole smoothed curve. The *convergence episode* is the first episode ``e`` from
+  fraction of episodes (at least ``window`` episodes) and ``band = max(tol * (max(s) -
+  min(s)), NOISE_Z * sigma / sqrt(window))``: 10 % of the smoothed curve's range, or three
+  standard errors of a window's mean where that is wider (``sigma``: the spread of the
+  tail's single returns about their own straight line, `tail_line`). A band narrower than
+  the smoothing's own noise would be left by a curve at a constant level: with many envs a
+  training curve is returns of successes and failures mixed, and ``window`` episodes of it
+  move by more than 10 % of the range. A tail whose straight line moves by more than the band
+  is still trending (a trend is seen through the noise over the whole tail, not one window). The *convergence episode* is the first episode ``e`` from
   which the smoothed curve stays inside ``[L - band, L + band]`` until the end of training;
   the *convergence value* is the mean raw return over episodes ``e .. end``. Defaults:
   ``window=20, tail=0.1, tol=0.1`` (within 10 % of the curve's range of its final level
@@ -92,6 +98,7 @@ SPAN = (0, 600)  # Table VI: "Training Progress Statistics for Episodes 0 to 600
 WINDOW = 20
 TAIL = 0.1
 TOL = 0.1
+NOISE_Z = 3.0  # the band is at least this many standard errors of a window's mean (convergence)
 
 
 def as_columns(records: Mapping[str, Any] | Sequence[Mapping[str, Any]]) -> dict[str, np.ndarray]:
@@ -164,6 +171,19 @@ def smooth(returns: Iterable[float], window: int = WINDOW) -> np.ndarray:
     return (c[i + 1] - c[lo]) / (i + 1 - lo)
 
 
+def tail_line(r) -> tuple[float, float]:
+    """(change, noise) of returns about their least-squares line: how far the line moves from
+    the first to the last, and the spread of single returns about it (ddof 2); (0, 0) for fewer
+    than 3."""
+    r = np.asarray(r, np.float64)
+    if r.size < 3:
+        return 0.0, 0.0
+    x = np.arange(r.size, dtype=np.float64)
+    line = np.polyfit(x, r, 1)
+    resid = r - np.polyval(line, x)
+    return float(abs(line[0]) * (r.size - 1)), float(np.sqrt((resid ** 2).sum() / (r.size - 2)))
+
+
 def convergence(returns, window: int = WINDOW, tail: float = TAIL, tol: float = TOL) -> dict[str, Any]:
     """Convergence episode and value of a reward curve (definition in the module docstring).
 
@@ -176,9 +196,11 @@ def convergence(returns, window: int = WINDOW, tail: float = TAIL, tol: float = 
     n_tail = max(int(math.ceil(tail * r.size)), min(window, r.size), 1)
     level = float(s[-n_tail:].mean())
     spread = float(s.max() - s.min())
-    band = tol * spread if spread > 0 else 1e-9
+    change, sigma = tail_line(r[-n_tail:])
+    noise = NOISE_Z * sigma / math.sqrt(min(window, r.size))
+    band = max(tol * spread, noise) if max(spread, noise) > 0 else 1e-9
     inside = np.abs(s - level) <= band + 1e-12
-    if not inside[-1]:
+    if not inside[-1] or change > band:  # off its level at the end, or its final tail still trending
         return {"episode": None, "value": None, "level": level, "band": band}
     outside = np.nonzero(~inside)[0]
     episode = int(outside[-1] + 1) if outside.size else 0

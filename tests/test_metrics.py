@@ -106,8 +106,30 @@ def test_wall_time_and_convergence_time():
 
 
 def test_a_curve_still_moving_inside_the_final_window_has_not_converged():
-    # final window (25% = 5 episodes) [50, 100, 100, 100, 100]: L = 90, band = 10; the 50 is
-    # outside, so the curve only stayed 4 < 5 episodes near its final level
-    r = [0.0] * 15 + [50.0, 100.0, 100.0, 100.0, 100.0]
+    # final window (25% = 5 episodes) a clean ramp [60 .. 100]: no noise about its line, so
+    # band = 10 % of the range = 10 around L = 80; 60 and 100 are outside: still rising
+    r = [0.0] * 15 + [60.0, 70.0, 80.0, 90.0, 100.0]
     assert M.convergence(r, window=1, tail=0.25, tol=0.1)["episode"] is None
     assert M.convergence([0.0] * 15 + [100.0] * 5, window=1, tail=0.25, tol=0.1)["episode"] == 15
+
+
+def test_a_noisy_plateau_converges(monkeypatch):
+    """Many envs: returns of successes (~1000) and failures (~-100) mixed. A 20-episode mean of
+    a constant-rate plateau moves by more than 10 % of the curve's range, so a band of 10 %
+    alone is left by a curve that has stopped improving; the band is at least three standard
+    errors of a window's mean (noise about the tail's own line)."""
+    rng = np.random.default_rng(0)
+    rise = np.where(rng.random(300) < np.linspace(0.0, 0.8, 300), 1000.0, -100.0)
+    plateau = np.where(rng.random(700) < 0.8, 1000.0, -100.0) + rng.normal(0, 20, 700)
+    r = np.concatenate([rise, plateau])
+    c = M.convergence(r)  # window 20, tail 10 %, tol 10 %
+    assert c["episode"] is not None and 150 <= c["episode"] <= 900, c  # in the plateau, before the tail
+    assert c["value"] == pytest.approx(0.8 * 1000 - 0.2 * 100, abs=40)
+    assert c["band"] > 0.1 * (M.smooth(r).max() - M.smooth(r).min())  # the noise set it
+    monkeypatch.setattr(M, "NOISE_Z", 0.0)
+    old = M.convergence(r)["episode"]  # 10 % of the range alone: left by the noise until late
+    assert old is None or old > c["episode"], (old, c["episode"])
+    monkeypatch.undo()
+    still = np.concatenate([rise, np.where(rng.random(700) < np.linspace(0.0, 1.0, 700) ** 4, 1000.0, -100.0)])
+    assert M.convergence(still)["episode"] is None  # still rising through its last 10 %: none
+    np.testing.assert_allclose(M.tail_line([1.0, 2.0, 3.0, 4.0]), (3.0, 0.0), atol=1e-9)  # a line: no noise

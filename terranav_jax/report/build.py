@@ -268,10 +268,12 @@ def build_report(inputs: list[str], out_dir, window: int = M.WINDOW, evaluate: b
               f"- **Curves**: per-episode training returns in order of completion, smoothed by a {window}-episode "
               "trailing mean. Table VI's min / max / start / end / Δ are over episodes 0-600 of the smoothed curve.",
               f"- **Convergence**: L = mean of the smoothed curve over its last {int(M.TAIL * 100)}% of episodes; "
-              f"band = {M.TOL:g} x (max - min of the smoothed curve). The convergence episode is the first from "
-              "which the smoothed curve stays within L ± band to the end; the convergence value is the mean raw "
-              "return from there on. A curve that leaves the band inside its final window (still rising or "
-              "falling at the end) has not converged.",
+              f"band = {M.TOL:g} x (max - min of the smoothed curve), or {M.NOISE_Z:g} standard errors of a "
+              "window's mean where wider (the spread of the final returns about their straight line, over "
+              "√window). The convergence episode is the first from which the smoothed curve stays within L ± "
+              "band to the end; the convergence value is the mean raw return from there on. A curve that leaves "
+              "the band inside its final window, or whose final returns' straight line moves by more than the "
+              "band (still rising or falling at the end), has not converged.",
               "- **Protocols** (`python -m terranav_jax.evaluate --protocol`): `random` (independent random "
               "worlds and starts), `fixed_seed` (the same seeded episodes for every network), `centreline` "
               "(10 starts on parallel centreline lanes of one terrain, episode i on lane i mod 10). Table VII uses "
