@@ -113,6 +113,7 @@ def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, mo
     steps = ckpt.complete_steps(first / "a" / "checkpoints")  # `second` loads {first}/a: its parameters
     assert len(steps) == 1 and ckpt.read_meta(first / "a", steps[0])["exported"]  # alone (no replay, no optimiser)
     assert not (second / "a" / "checkpoints").exists()
+    assert not [p for p in plan.archive.rglob("*") if p.is_dir() and p.name == "tb"]  # TensorBoard's events
     chex.assert_trees_all_equal(ckpt.load_params(first / "a"), ckpt.load_params(plan.live_dir("first", 0) / "a"))
     saved = to_dict(read_config(plan.live_dir("second", 0)))  # made with the training folder's path
     aside = plan.out.with_name("runs-aside")

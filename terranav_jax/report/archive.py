@@ -5,8 +5,8 @@ and does not survive a fresh checkout; the tables are built from what a run leav
 when a row finishes at a seed, `reproduce` copies into `<archive>/<row>-s<seed>/`:
 
 * `config.yaml` and `summary.json` of the run;
-* every stage's (and restart's) files except its checkpoints: `done.json`, `eval_final.json`,
-  `best.json` and the CSV logs (`episodes.csv`, `iterations.csv`, `evals.csv`), which give the
+* every stage's (and restart's) files, not its folders of parameters or TensorBoard events:
+  `done.json`, `eval_final.json`, `best.json` and the CSV logs (`episodes.csv`, `iterations.csv`, `evals.csv`), which give the
   training curves, convergence entries and wall times of results.json;
 * the parameters alone (`train.export`'s params-only checkpoint, about a megabyte) of each stage
   that another row of the plan loads (`{curriculum}/stage1_pose`, ...), so that a later seed or
@@ -37,10 +37,11 @@ def loaded_stages(plan: Plan, row: str) -> set[str]:
 
 
 def _copy_logs(source: Path, target: Path) -> None:
-    """Every file under `source` except the checkpoints folders, with its sub-folders (restarts)."""
+    """The files of a stage folder and of its restarts' folders (`restart_<r>/`); not its
+    checkpoints, select_best's `best/` parameters or TensorBoard's `tb/` (each about a MB)."""
     for item in sorted(source.iterdir()):
         if item.is_dir():
-            if item.name != "checkpoints":
+            if item.name.startswith("restart_"):
                 _copy_logs(item, target / item.name)
         elif item.is_file():
             target.mkdir(parents=True, exist_ok=True)
