@@ -136,6 +136,24 @@ def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, mo
         shutil.move(aside, plan.out)
 
 
+def test_the_plans_archive_is_kept_by_git():
+    """The plan's archive lies under docs/ and no ignore rule of the repository hides it (a `runs/`
+    rule would: the archive's folder is named runs)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    plan = P.load_plan(root / "configs" / "reproduce.yaml", seeds=[0])
+    probe = (root / plan.archive if not plan.archive.is_absolute() else plan.archive) / "curriculum-s0" / "config.yaml"
+    try:
+        out = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", str(probe)], capture_output=True)
+    except FileNotFoundError:
+        pytest.skip("no git here")
+    if out.returncode == 128:
+        pytest.skip("not a git checkout")
+    assert out.returncode == 1, f"{probe} is ignored by git"
+
+
 def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):
     plan, _, _ = reproduced
     tmp, rows, _ = tiny_plan
