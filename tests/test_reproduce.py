@@ -146,7 +146,7 @@ def test_the_plans_archive_is_kept_by_git():
     plan = P.load_plan(root / "configs" / "reproduce.yaml", seeds=[0])
     probe = (root / plan.archive if not plan.archive.is_absolute() else plan.archive) / "curriculum-s0" / "config.yaml"
     try:
-        out = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", str(probe)], capture_output=True)
+        out = subprocess.run(["git", "-C", str(root), "check-ignore", "--no-index", "-q", str(probe)], capture_output=True)
     except FileNotFoundError:
         pytest.skip("no git here")
     if out.returncode == 128:
