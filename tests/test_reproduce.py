@@ -102,6 +102,9 @@ def test_a_second_call_redoes_nothing(reproduced, monkeypatch):
     again = R.reproduce(plan, log=lambda *_: None)
     assert [p.stat().st_mtime_ns for p in sorted((plan.out / "evaluations").glob("*.json"))] == stamps
     assert json.loads(again["json"].read_text()) == results
+    # a call narrowed to one row (--rows first) tabulates every row of the plan all the same
+    alone = R.reproduce(P.load_plan(plan.path, rows=["first"]), log=lambda *_: None)
+    assert json.loads(alone["json"].read_text()) == results
 
 
 def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, monkeypatch):
@@ -186,6 +189,8 @@ def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
         assert err.startswith("reproduce: error:") and "\n" not in err and message in err
     with pytest.raises(P.PlanError, match="--rows: 'third'"):
         P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["third"])
+    narrowed = P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["first"], seeds=[3])
+    assert [r.name for r in narrowed.rows] == ["first"] and [r.name for r in narrowed.every_row] == ["first", "second"]
     narrowed = P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["second"], seeds=[3])
     assert [r.name for r in narrowed.rows] == ["first", "second"] and narrowed.seeds == (3,)  # with what it loads
     assert narrowed.planned_seeds == (0, 1, 3)  # results.json counts a row complete against the plan's seeds

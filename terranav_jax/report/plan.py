@@ -77,7 +77,7 @@ class Plan:
     every_row: tuple[Row, ...] = ()  # the plan file's rows (`rows` may be narrowed by --rows)
 
     def row(self, name: str) -> Row:
-        return next(r for r in self.rows if r.name == name)
+        return next(r for r in self.every_row or self.rows if r.name == name)
 
     def live_dir(self, row: str, seed: int) -> Path:
         """The row's training folder (large: replay, optimiser state), under `out`."""

@@ -75,7 +75,7 @@ def _training(run_dir: Path, stage: str) -> dict:
 
 def collect_results(plan: Plan) -> list[dict]:
     rows = []
-    for row in plan.rows:
+    for row in plan.every_row or plan.rows:  # the whole plan's, also when --rows narrowed what trains
         for result in row.results:
             seeds, per_seed, training = [], [], []
             # a policy without training does not depend on the seed: one evaluation
