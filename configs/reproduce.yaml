@@ -1,4 +1,4 @@
-# The reproduction plan: every learned row of Tables IV, VI and VII, each trained through the
+# The reproduction plan: every learned row of Tables IV-VII, each trained through the
 # same learner as the curriculum stage it is compared with, with at least that stage's env-step
 # budget (checked before anything trains), over every seed; then 100 fixed-seed episodes per
 # scene for every row and seed (the same worlds for all), pooled into results.json and
@@ -10,9 +10,11 @@
 # its logs, evaluations and the parameters other rows load; report/archive.py), seeds, episodes_per_scene, eval_seed (the evaluation worlds' seed), scenes
 # (default evaluation scenes: the test scenes (a)-(e)), rows. A row: name, config (a training
 # config) or policy (straight / random: no training), overrides (key=value as on the train
-# command line; {row} is that earlier row's run folder at the same seed), results (table IV / VI /
-# VII, algorithm (the table's row key), stage (default: the run's last), scenes, reference: the
-# run '<row>' or stage '<row>/<stage>' whose budget this one must reach).
+# command line; {row} is that earlier row's run folder at the same seed), results (table IV / V /
+# VI / VII, algorithm (the table's row key), stage (default: the run's last), scenes, protocol
+# (fixed_seed, random or centreline; default fixed_seed), episodes (default episodes_per_scene;
+# Table V's rows default to the paper's scene, protocol and episodes), reference: the run '<row>'
+# or stage '<row>/<stage>' whose budget this one must reach).
 out: runs/reproduce
 report: docs/report
 archive: docs/report/runs
@@ -28,6 +30,13 @@ rows:
       - {table: VII, algorithm: pose_image_point, stage: stage4_full}
       - {table: VI, algorithm: pose_image, stage: stage2_image, scenes: [flat_obstacle]}
       - {table: IV, algorithm: separated, stage: stage4_full, reference: curriculum}  # the whole run's budget
+      # Table V: each stage on the scene that adds its modality, beside the pose stage there
+      # (scene, protocol and episodes default to the paper's for the row)
+      - {table: V, algorithm: pose_flat_open, stage: stage1_pose}
+      - {table: V, algorithm: pose_flat_obstacle, stage: stage1_pose}
+      - {table: V, algorithm: pose_image_flat_obstacle, stage: stage2_image}
+      - {table: V, algorithm: pose_rugged_open, stage: stage1_pose}
+      - {table: V, algorithm: pose_point_rugged_open, stage: stage3_point}
 
   # Table VII: the other perceptions, each as the curriculum's stage 4 (its learner, collection,
   # selection and restarts; rugged_obstacle, reward R) on that seed's curriculum modules.

@@ -44,7 +44,10 @@ def tiny_plan(tmp_path_factory):
     rows = [
         {"name": "first", "config": str(tmp / "tiny.yaml"),
          "results": [{"table": "VII", "algorithm": "pose_image_point"}, {"table": "VI", "algorithm": "pose_image"},
-                     {"table": "IV", "algorithm": "separated", "reference": "first"}]},
+                     {"table": "IV", "algorithm": "separated", "reference": "first"},
+                     # Table V's protocol (random starts) on the short scene, at the suite's episodes
+                     {"table": "V", "algorithm": "pose_flat_open", "stage": "a", "scenes": [str(tmp / "short.yaml")],
+                      "episodes": EPISODES}]},
         {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}", "freeze=[pose]"],
          "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a"},
                      {"table": "VI", "algorithm": "resnet18", "reference": "first/a"},
@@ -68,7 +71,12 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
             assert P.run_state(plan, plan.row(row), seed) == "done"
     by_alg = {(e["table"], e["algorithm"]): e for e in results["rows"]}
     assert set(by_alg) == {("VII", "pose_image_point"), ("VI", "pose_image"), ("IV", "separated"),
-                           ("VII", "pose_image"), ("VI", "resnet18"), ("IV", "non_separated")}
+                           ("V", "pose_flat_open"), ("VII", "pose_image"), ("VI", "resnet18"), ("IV", "non_separated")}
+    table_v = by_alg["V", "pose_flat_open"]  # its own protocol, in its file name and its entry
+    assert table_v["protocol"] == "random" and table_v["episodes_per_scene"] == EPISODES and table_v["seeds"] == [0, 1]
+    assert "convergence_episode" not in table_v
+    v_json = P.evaluation_path(plan, plan.row("first"), plan.row("first").results[3], "a", 0, table_v["scenes"][0])
+    assert v_json.name.endswith(f"-n{EPISODES}-e0-random.json") and json.loads(v_json.read_text())["protocol"] == "random"
     second = by_alg["VII", "pose_image"]
     assert second["seeds"] == [0, 1] and second["complete"] and second["learned"]
     assert second["env_steps"] == 4 * 12 == second["reference_env_steps"]  # num_envs x iterations
@@ -82,13 +90,15 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
                 assert e[k]["mean"] == pytest.approx(np.mean(have))
                 assert e[k]["std"] == pytest.approx(np.std(have, ddof=1) if len(have) > 1 else 0.0)
     # a seed's metrics pool its evaluations' episodes
-    ev = P.evaluation_path(plan, plan.row("second"), "a", 1, plan.row("second").results[0].scenes[0])
+    ev = P.evaluation_path(plan, plan.row("second"), plan.row("second").results[0], "a", 1,
+                           plan.row("second").results[0].scenes[0])
     assert json.loads(ev.read_text())["metrics"]["episodes"] == EPISODES
     assert second["success_rate"]["per_seed"][1] == json.loads(ev.read_text())["metrics"]["success_rate"]
     for e in (by_alg["VI", "resnet18"], by_alg["IV", "non_separated"]):  # training-curve entries too
         assert len(e["convergence_episode"]["per_seed"]) == 2 and e["train_wall_s"]["mean"] > 0
     md = out["markdown"].read_text()
     assert "Table VII" in md and "Table VI" in md and "Table IV" in md and "`second`: 2/2 seeds" in md
+    assert "## Table V:" in md and f"{EPISODES} episodes, `random`" in md and " / 1.00 |" in md  # paper: 100 %
     assert "/ 3.409" in md and "/ 1364" in md  # the paper's numbers beside ours (Tables IV and VI)
     for fig in out["figures"].values():  # Figs. 6-8 from the same runs (empty tables: a placeholder)
         assert fig.exists() and fig.stat().st_size > 1000 and f"results_figures/{fig.name}" in md
@@ -178,6 +188,10 @@ def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
         # a budget below the reference's: half the iterations of the row it is compared with
         ([rows[0], {**rows[1], "overrides": rows[1]["overrides"] + ["iterations=6"]}],
          "rows.second.results[0]: 24 env steps, below its reference first/a's 48"),
+        ([{**rows[0], "results": [{"table": "V", "algorithm": "pose_flat_open", "protocol": "lanes"}]}],
+         "rows[0].results[0].protocol: one of ['random', 'fixed_seed', 'centreline'], got 'lanes'"),
+        ([{**rows[0], "results": [{"table": "V", "algorithm": "pose_flat_open", "episodes": 0}]}],
+         "rows[0].results[0].episodes: a positive integer, got 0"),
     ]
     scenes = [str(tmp / "short.yaml")]
     for plan_rows, message in cases:
@@ -194,3 +208,26 @@ def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
     narrowed = P.load_plan(_write_plan(tmp_path, rows, scenes=scenes), rows=["second"], seeds=[3])
     assert [r.name for r in narrowed.rows] == ["first", "second"] and narrowed.seeds == (3,)  # with what it loads
     assert narrowed.planned_seeds == (0, 1, 3)  # results.json counts a row complete against the plan's seeds
+
+
+def test_table_v_results_default_to_the_papers_setup(tmp_path):
+    """A Table V result without scenes, protocol or episodes takes its paper row's; --episodes
+    sets every evaluation's episodes, Table V's too."""
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_data(tmp_path / "unused")))
+    rows = [{"name": "c", "config": str(cfg), "results": [
+        {"table": "V", "algorithm": "pose_flat_open", "stage": "a"},
+        {"table": "V", "algorithm": "pose_image_flat_obstacle", "stage": "a"},
+        {"table": "V", "algorithm": "pose_point_rugged_open", "stage": "a"},
+        {"table": "VII", "algorithm": "pose_image_point"}]}]
+    path = _write_plan(tmp_path, rows, scenes=["test_a_boulders"])
+    plan = P.load_plan(path)
+    v = plan.row("c").results
+    assert [(r.scenes, r.protocol, plan.episodes(r)) for r in v] == [
+        (("flat_open",), "random", 100), (("flat_obstacle",), "fixed_seed", 100),
+        (("rugged_open",), "centreline", 10), (("test_a_boulders",), "fixed_seed", EPISODES)]
+    names = [P.evaluation_name(plan, plan.row("c"), r, "a", 0, r.scenes[0]) for r in v]
+    assert names == ["c-s0-a-flat_open-n100-e0-random.json", "c-s0-a-flat_obstacle-n100-e0.json",
+                     "c-s0-a-rugged_open-n10-e0-centreline.json", f"c-s0-a-test_a_boulders-n{EPISODES}-e0.json"]
+    quick = P.load_plan(path, episodes=3)
+    assert [quick.episodes(r) for r in quick.row("c").results] == [3, 3, 3, 3]

@@ -58,7 +58,7 @@ def archive_row(plan: Plan, row: Row, seed: int) -> Path | None:
     for result in row.results:
         stage = evaluated_stage(row_config(plan, row, seed), result) if row.learned else row.policy
         for scene in result.scenes:
-            name = evaluation_name(plan, row, stage, seed, scene)
+            name = evaluation_name(plan, row, result, stage, seed, scene)
             json_path = plan.out / "evaluations" / name
             for src in (json_path, json_path.with_suffix(".npz")):
                 dst = plan.archive / "evaluations" / src.relative_to(plan.out / "evaluations")

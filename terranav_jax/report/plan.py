@@ -2,8 +2,12 @@
 
 A plan names its rows; a row is a training config (with key=value overrides) or a policy that
 needs no training (`policy: straight`), and the table rows it fills (`results`: a table, an
-algorithm key of `tables.TABLE_IV` / `TABLE_VI` / `TABLE_VII`, the stage evaluated, and the
-run or stage it is compared with). Each row trains once per seed, in plan order, into
+algorithm key of `tables.TABLE_IV` / `TABLE_V_ROWS` / `TABLE_VI` / `TABLE_VII`, the stage
+evaluated, the scenes, the protocol and episodes of its evaluation, and the run or stage it is
+compared with). Evaluations default to the plan's `episodes_per_scene` fixed-seed episodes a
+scene; a Table V result defaults to the paper's scene, protocol and episodes for its row (100
+random starts on flat_open, 100 fixed-seed episodes on flat_obstacle, 10 centreline starts on
+rugged_open); results.json and RESULTS.md name the scene, protocol and episodes of every row. Each row trains once per seed, in plan order, into
 `<out>/<row>-s<seed>/`. In overrides `{row}` is the run folder of an earlier row at the same
 seed (e.g. `load.pose={curriculum}/stage1_pose`).
 
@@ -28,7 +32,7 @@ from pathlib import Path
 from terranav_jax.report import tables as T
 
 # Each table's rows: key -> (title, the paper's numbers or None for a row of ours)
-TABLES = {"IV": T.TABLE_IV, "VI": T.TABLE_VI,
+TABLES = {"IV": T.TABLE_IV, "V": {k: (T.table_v_title(v), v) for k, v in T.TABLE_V_ROWS.items()}, "VI": T.TABLE_VI,
           "VII": {**T.TABLE_VII, "straight": ("Straight to the goal (no network; not in the paper)", None)}}
 POLICIES = ("straight", "random")
 PLACEHOLDER = re.compile(r"\{([A-Za-z0-9_]+)\}")
@@ -45,6 +49,8 @@ class Result:
     stage: str | None  # the stage evaluated (None: the run's last stage)
     scenes: tuple[str, ...]
     reference: str | None  # "<row>" (a whole run) or "<row>/<stage>"
+    protocol: str = "fixed_seed"  # terranav_jax.evaluate's --protocol
+    episodes: int | None = None  # episodes a scene (None: the plan's episodes_per_scene)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +82,10 @@ class Plan:
     planned_seeds: tuple[int, ...] = ()  # the plan file's seeds: what results.json is complete against
     every_row: tuple[Row, ...] = ()  # the plan file's rows (`rows` may be narrowed by --rows)
 
+    def episodes(self, result: Result) -> int:
+        """Episodes a scene of the result's evaluations."""
+        return result.episodes or self.episodes_per_scene
+
     def row(self, name: str) -> Row:
         return next(r for r in self.every_row or self.rows if r.name == name)
 
@@ -106,7 +116,8 @@ def _fail(path, key: str, message: str):
 
 def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=None) -> Plan:
     """The plan in `path` (YAML, safe loading), checked; `seeds`, `rows` (names, with the rows
-    they depend on) and `episodes` narrow it (the CLI's --seeds, --rows, --episodes)."""
+    they depend on) and `episodes` narrow it (the CLI's --seeds, --rows, --episodes: the
+    episodes of every evaluation, Table V's included)."""
     from terranav_jax.train.files import RunFileError, read_yaml
 
     path = Path(path)
@@ -137,6 +148,9 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
     parsed: list[Row] = []
     for i, r in enumerate(raw):
         parsed.append(_row(path, f"rows[{i}]", r, default_scenes, [p.name for p in parsed]))
+    if episodes is not None:
+        parsed = [dataclasses.replace(r, results=tuple(dataclasses.replace(x, episodes=None) for x in r.results))
+                  for r in parsed]
     plan = Plan(path=path, out=Path(data.get("out", "runs/reproduce")), report=Path(data.get("report", "docs/report")),
                 archive=Path(data.get("archive", "docs/report/runs")),
                 seeds=seeds, episodes_per_scene=n, eval_seed=int(data.get("eval_seed", 0)), rows=tuple(parsed),
@@ -182,8 +196,9 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
         if not isinstance(x, dict):
             _fail(path, w, f"expected a mapping, got {x!r}")
         for k in x:
-            if k not in {"table", "algorithm", "stage", "scenes", "reference"}:
-                _fail(path, f"{w}.{k}", "unknown key (known: algorithm, reference, scenes, stage, table)")
+            if k not in {"table", "algorithm", "stage", "scenes", "protocol", "episodes", "reference"}:
+                _fail(path, f"{w}.{k}", "unknown key (known: algorithm, episodes, protocol, reference, scenes, stage, "
+                      "table)")
         table = x.get("table")
         if table not in TABLES:
             _fail(path, f"{w}.table", f"one of {list(TABLES)}, got {table!r}")
@@ -192,7 +207,16 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
         ref = x.get("reference")
         if ref is not None and (not isinstance(ref, str) or ref.split("/")[0] not in earlier + [name]):
             _fail(path, f"{w}.reference", f"'<row>' or '<row>/<stage>' of this or an earlier row, got {ref!r}")
-        scenes = tuple(x.get("scenes", default_scenes))
+        paper = T.TABLE_V_ROWS[x["algorithm"]] if table == "V" else None  # Table V: the paper's setup
+        scenes = tuple(x.get("scenes", [paper.scenario] if paper else default_scenes))
+        protocol = x.get("protocol", paper.protocol if paper else "fixed_seed")
+        episodes = x.get("episodes", T.TABLE_V_EPISODES[paper.protocol] if paper else None)
+        from terranav_jax.evaluate import PROTOCOLS
+
+        if protocol not in PROTOCOLS:
+            _fail(path, f"{w}.protocol", f"one of {list(PROTOCOLS)}, got {protocol!r}")
+        if episodes is not None and (not isinstance(episodes, int) or isinstance(episodes, bool) or episodes < 1):
+            _fail(path, f"{w}.episodes", f"a positive integer, got {episodes!r}")
         from terranav_jax.env import ScenarioError, load_scenario
 
         for s in scenes:
@@ -200,7 +224,8 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
                 load_scenario(s)
             except ScenarioError as e:
                 _fail(path, f"{w}.scenes", str(e))
-        out.append(Result(table=table, algorithm=x["algorithm"], stage=x.get("stage"), scenes=scenes, reference=ref))
+        out.append(Result(table=table, algorithm=x["algorithm"], stage=x.get("stage"), scenes=scenes, reference=ref,
+                          protocol=protocol, episodes=episodes))
     return Row(name=name, config=config, policy=policy, overrides=tuple(overrides), results=tuple(out))
 
 
@@ -271,14 +296,17 @@ def run_state(plan: Plan, row: Row, seed: int) -> str:
     return "done" if all((run_dir / s.name / "done.json").exists() for s in cfg.stages) else "partial"
 
 
-def evaluation_name(plan: Plan, row: Row, stage: str, seed: int, scene: str) -> str:
+def evaluation_name(plan: Plan, row: Row, result: Result, stage: str, seed: int, scene: str) -> str:
+    """`<row>-s<seed>-<stage>-<scene>-n<episodes>-e<eval_seed>[-<protocol>].json` (a policy row:
+    `<row>-<scene>-...`); the protocol is named when it is not fixed_seed."""
     who = f"{row.name}-s{seed}-{stage}" if row.learned else row.name
-    return f"{who}-{scene}-n{plan.episodes_per_scene}-e{plan.eval_seed}.json"
+    protocol = "" if result.protocol == "fixed_seed" else f"-{result.protocol}"
+    return f"{who}-{scene}-n{plan.episodes(result)}-e{plan.eval_seed}{protocol}.json"
 
 
-def evaluation_path(plan: Plan, row: Row, stage: str, seed: int, scene: str) -> Path:
+def evaluation_path(plan: Plan, row: Row, result: Result, stage: str, seed: int, scene: str) -> Path:
     """The evaluation's JSON under `out`, or the archived one when only that exists."""
-    name = evaluation_name(plan, row, stage, seed, scene)
+    name = evaluation_name(plan, row, result, stage, seed, scene)
     live, kept = plan.out / "evaluations" / name, plan.archive / "evaluations" / name
     return kept if not live.exists() and kept.exists() else live
 

@@ -1,5 +1,5 @@
 """python -m terranav_jax.report.reproduce: train every row of the plan over its seeds, evaluate
-them, and write `results.json` and `RESULTS.md` (Tables IV, VI and VII with their spread).
+them, and write `results.json` and `RESULTS.md` (Tables IV-VII with their spread).
 
     python -m terranav_jax.report.reproduce [--plan configs/reproduce.yaml] [--seeds 0,1,2]
         [--rows pose_point,...] [--episodes N] [--no-train] [--dry-run]
@@ -14,8 +14,8 @@ folder made with another config than the plan's (name and out_dir aside) is refu
 Ctrl-C stops after the current training chunk; running the same command again continues.
 Seeds go outermost, so that a first complete seed comes before the others.
 
-Every evaluation uses the same `eval_seed` worlds (`fixed_seed` protocol, full reward R with
-r_goal 1000): every row and seed meets the same episodes.
+Every evaluation uses the same `eval_seed` worlds (full reward R with r_goal 1000; the `fixed_seed`
+protocol, or Table V's own): every row and seed meets the same episodes.
 """
 
 from __future__ import annotations
@@ -83,8 +83,9 @@ def evaluate_row(plan: Plan, row: Row, seed: int, log=print) -> list[Path]:
     paths, policies = [], {}
     for result in row.results:
         stage = evaluated_stage(row_config(plan, row, seed), result) if row.learned else row.policy
+        episodes = plan.episodes(result)
         for scene in result.scenes:
-            path = evaluation_path(plan, row, stage, seed, scene)
+            path = evaluation_path(plan, row, result, stage, seed, scene)
             paths.append(path)
             if path.exists():
                 continue
@@ -93,10 +94,10 @@ def evaluate_row(plan: Plan, row: Row, seed: int, log=print) -> list[Path]:
                                                        r_goal=1000.0) if row.learned else
                                    E.baseline_policy(row.policy, "R"))
             t0 = time.time()
-            res = E.evaluate(scene, policies[stage], plan.episodes_per_scene, plan.eval_seed, "fixed_seed")
+            res = E.evaluate(scene, policies[stage], episodes, plan.eval_seed, result.protocol)
             res.save(path)
             log(f"[reproduce] {row.name} seed {seed} {stage} on {scene}: success "
-                f"{res.metrics['success_rate']:.2f} ({plan.episodes_per_scene} episodes, {time.time() - t0:.0f} s)")
+                f"{res.metrics['success_rate']:.2f} ({episodes} {result.protocol} episodes, {time.time() - t0:.0f} s)")
     return paths
 
 
@@ -148,12 +149,12 @@ def describe(plan: Plan) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m terranav_jax.report.reproduce",
-                                description="Train, evaluate and tabulate every row of Tables IV, VI and VII "
+                                description="Train, evaluate and tabulate every row of Tables IV-VII "
                                             "over seeds (resumable: finished parts are skipped).")
     p.add_argument("--plan", default="configs/reproduce.yaml", help="the plan (default: %(default)s)")
     p.add_argument("--seeds", default=None, help="comma list overriding the plan's seeds, e.g. 0 or 0,1,2")
     p.add_argument("--rows", default=None, help="comma list of rows (and the rows they load from)")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per scene (default: the plan's)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per scene of every evaluation (default: the plan's, and Table V's own)")
     p.add_argument("--no-train", action="store_true", help="evaluate and tabulate finished runs only")
     p.add_argument("--dry-run", action="store_true", help="print the jobs, their state and budgets, and exit")
     args = p.parse_args(argv)

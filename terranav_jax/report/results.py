@@ -6,10 +6,10 @@ One entry per (table, algorithm) of the plan (`report/plan.py`), from whatever h
 * `env_steps` (the budget behind it: num_envs x iterations x restarts, summed over a run when
   its reference is a whole run) and `reference_env_steps` (its reference's, or null);
 * `seeds` (those with every scene evaluated), `planned_seeds`, `complete`;
-* `episodes_per_scene`, `scenes`, `protocol` (fixed_seed), `eval_seed`;
+* `episodes_per_scene`, `scenes`, `protocol` (fixed_seed; Table V's rows their own), `eval_seed`;
 * each of the seven IV-B-2 metrics (`metrics.METRIC_KEYS`) as {mean, std, per_seed}: a seed's
   value pools its episodes over the scenes; std is over seeds (ddof 1; 0 with one seed);
-* for learned rows the training curve of the evaluated stage (`convergence_episode`,
+* for learned rows (Table V's aside) the training curve of the evaluated stage (`convergence_episode`,
   `convergence_value`, `curve_start`, `curve_end`: `metrics.training_progress`), Table IV's
   `convergence_hours` (`sections.convergence_hours`: earlier stages' wall time + the final
   stage's to convergence) and `train_wall_s` (the run's stages' wall time), each as
@@ -83,12 +83,12 @@ def collect_results(plan: Plan) -> list[dict]:
                 if run_state(plan, row, seed) != "done":
                     continue
                 stage = evaluated_stage(row_config(plan, row, seed), result) if row.learned else row.policy
-                paths = [evaluation_path(plan, row, stage, seed, s) for s in result.scenes]
+                paths = [evaluation_path(plan, row, result, stage, seed, s) for s in result.scenes]
                 if not all(p.exists() for p in paths):
                     continue
                 seeds.append(seed)
                 per_seed.append(_pooled_metrics(paths))
-                if row.learned:
+                if row.learned and result.table != "V":  # Table V has no training columns
                     training.append(_training(plan.run_dir(row.name, seed), stage))
             own, ref = result_budgets(plan, row, result, plan.seeds[0])
             stage = evaluated_stage(row_config(plan, row, plan.seeds[0]), result) if row.learned else None
@@ -97,13 +97,13 @@ def collect_results(plan: Plan) -> list[dict]:
                 "learned": row.learned, "row": row.name, "stage": stage,
                 "env_steps": own, "reference": result.reference, "reference_env_steps": ref,
                 "seeds": seeds, "planned_seeds": list(plan.planned_seeds if row.learned else plan.planned_seeds[:1]),
-                "episodes_per_scene": plan.episodes_per_scene, "scenes": list(result.scenes),
-                "protocol": "fixed_seed", "eval_seed": plan.eval_seed,
+                "episodes_per_scene": plan.episodes(result), "scenes": list(result.scenes),
+                "protocol": result.protocol, "eval_seed": plan.eval_seed,
             }
             entry["complete"] = entry["seeds"] == entry["planned_seeds"]
             for k in M.METRIC_KEYS:
                 entry[k] = spread([m.get(k) for m in per_seed])
-            if row.learned:
+            if row.learned and result.table != "V":
                 for k in TRAINING_KEYS:
                     entry[k] = spread([t[k] for t in training])
             rows.append(entry)
@@ -125,14 +125,15 @@ def _who(e: dict) -> str:
 
 
 def markdown(plan: Plan, results: list[dict]) -> str:
-    out = ["# Seeded results: Tables IV, VI and VII\n",
+    out = ["# Seeded results: Tables IV-VII\n",
            f"Built by `python -m terranav_jax.report.reproduce --plan {plan.path}` from `results.json` "
            f"(run folders under `{plan.out}`). Each cell is mean ± std over the seeds listed (std over seeds, "
            f"ddof 1); a seed pools its {plan.episodes_per_scene} fixed-seed episodes per scene over the "
            f"scenes named (evaluation seed {plan.eval_seed}, reward R, r_goal 1000: every row meets the same "
-           f"worlds). Paper values after the slash. A row with fewer seeds than planned is unfinished.\n"]
+           f"worlds; Table V: the paper's protocol and episodes of each row, named in it). Paper values after "
+           f"the slash. A row with fewer seeds than planned is unfinished.\n"]
     metric_digits = T.METRIC_DIGITS
-    for table in ("VII", "VI", "IV"):
+    for table in ("VII", "VI", "IV", "V"):
         entries = [e for e in results if e["table"] == table]
         if not entries:
             continue
@@ -144,6 +145,12 @@ def markdown(plan: Plan, results: list[dict]) -> str:
             if table == "VII":
                 cells = [f"{_ms(e[k], metric_digits[k])} / {T.fmt(paper[i], metric_digits[k]) if paper[i] is not None else '—'}"
                          for i, k in enumerate(M.METRIC_KEYS)]
+            elif table == "V":
+                v = entry[1]
+                rows.append([v.modality, f"{v.scene_title} (`{v.scenario}`)",
+                             f"{e['episodes_per_scene']} episodes, `{e['protocol']}`", T.VARIANT_TITLES[v.variant],
+                             f"{_ms(e['success_rate'], 2)} / {v.paper:.2f}", _who(e)])
+                continue
             elif table == "VI":
                 cells = [_ms(e["success_rate"], 2),
                          f"{_ms(e.get('convergence_episode'), 0, never)} / {paper[5]}",
@@ -159,6 +166,9 @@ def markdown(plan: Plan, results: list[dict]) -> str:
         elif table == "VI":
             header = ["Algorithm", "Success Rate", "Convergence Episodes", "Convergence Value", "runs"]
             title = "Table VI: image encoders (success on the scenes named in results.json; training curves)"
+        elif table == "V":
+            header = ["Evaluated Modality", "Scenario", "Experimental Setup", "Evaluated Network", "Success Rate", "runs"]
+            title = "Table V: modal separation ablation (each stage of the curriculum, and the pose stage before it)"
         else:
             header = ["Algorithm", "Success Rate", "Convergence Time (h)", "Convergence Value", "runs"]
             title = "Table IV: modality separation"
@@ -194,7 +204,8 @@ def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Pa
     for e in (x for x in results if x["table"] == "VII" and x["seeds"]):
         row = plan.row(e["row"])
         for scene in e["scenes"]:
-            ev = read_evaluation(evaluation_path(plan, row, e["stage"] or row.policy, e["seeds"][0], scene))
+            result = next(r for r in row.results if r.table == "VII" and r.algorithm == e["algorithm"])
+            ev = read_evaluation(evaluation_path(plan, row, result, e["stage"] or row.policy, e["seeds"][0], scene))
             ev.label = e["title"]  # a path per table row (two rows may share a network)
             evals.append(ev)
     panels, _ = trajectory_panels(evals)

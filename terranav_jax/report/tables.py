@@ -7,6 +7,7 @@ Every cell of ours-vs-paper reads ``ours / paper``; a row without a run or evalu
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from terranav_jax import metrics as M
 
@@ -30,6 +31,25 @@ TABLE_V = [
      "fixed seed, 10 initial points along the centreline", "pose_point", 0.90),
 ]
 TABLE_V_EPISODES = {"random": 100, "fixed_seed": 100, "centreline": 10}
+
+
+class TableVRow(NamedTuple):
+    modality: str  # the modality the row's stage adds
+    scene_title: str
+    scenario: str
+    protocol: str
+    setup: str
+    variant: str  # the network evaluated (a stage of the curriculum)
+    paper: float  # the paper's success rate
+
+
+# Table V by key (`<variant>_<scenario>`, the reproduction plan's algorithm names)
+TABLE_V_ROWS = {f"{r[5]}_{r[2]}": TableVRow(*r) for r in TABLE_V}
+VARIANT_TITLES = {"pose": "Pose", "pose_image": "Pose+Image", "pose_point": "Pose+Point"}
+
+
+def table_v_title(row: TableVRow) -> str:
+    return f"{VARIANT_TITLES[row.variant]} on {row.scenario}"
 
 # Table VI (flat_obstacle): min, max, start, end, delta, convergence episode, convergence value.
 TABLE_VI = {
