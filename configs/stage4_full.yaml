@@ -1,6 +1,7 @@
 # Table II, stage 4 (Pose + Image + Point): rugged terrain with obstacles, R = all five terms
 # (r_goal 1000). The pose, image and point encoders are loaded (stages 1, 2, 3) and frozen:
-# only the policy module (LSTM and dueling heads) trains.
+# only the policy module (LSTM and dueling heads) trains. Alone, this file starts the policy
+# fresh; add load.policy=runs/<run>/stage2_image for the curriculum's warm start.
 #   python -m terranav_jax.train --config configs/stage4_full.yaml \
 #       load.pose=runs/<run>/stage1_pose load.image=runs/<run>/stage2_image load.point=runs/<run>/stage3_point
 name: stage4_full
