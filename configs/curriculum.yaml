@@ -10,8 +10,12 @@
 # less; docs/experiments.md).
 #
 # Warm start (our choice; Table II loads only encoders): each later stage also loads the
-# `policy` module (LSTM + dueling heads) of the stage before it; the new modality's rows of its
+# `policy` module (LSTM + dueling heads) of a stage before it; the new modality's rows of its
 # input kernels start at zero (nets.load_modules), so a stage starts as the policy it builds on.
+# Stage 4 reads two modalities that earlier stages added, and its two restarts start one from
+# each of those stages' policies (`policy: [stage2_image, stage3_point]`, restart r from entry r):
+# stage 2's has seen obstacles, stage 3's rough terrain and pits, and which start learns pits is
+# a draw of the run; validation keeps the better restart.
 # The policy trains in every stage. Frozen encoders cost only their forward pass, once per frame.
 #
 # Rough terrain (stages 3 and 4; our choice against Table III's gamma = 0.9): gamma 0.97, 3-step
@@ -86,7 +90,8 @@ stages:
     base: "#stage3_point"       # stage 3's rough-terrain learner and collection, except:
     task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R}
     transfer:
-      load: {pose: stage1_pose, image: stage2_image, point: stage3_point, policy: stage2_image}
+      load: {pose: stage1_pose, image: stage2_image, point: stage3_point,
+             policy: [stage2_image, stage3_point]}  # restart 0 from stage 2's policy, restart 1 from stage 3's
       freeze: [pose, image, point]
     replay: {buffer_size: 100000}  # frozen encoders: the replay keeps their features (~0.7 kB per transition)
     selection: {eval_every: 500, success_bar: 0.90}

@@ -516,6 +516,42 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert stamps == [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
 
 
+def test_each_restart_starts_from_its_own_listed_source(tiny, tmp_path):
+    """`load.<module>: [a, c]` with two restarts: restart r loads entry r (and records it, so a
+    restart resumes against its own sources); a list of the wrong length is refused by name."""
+    from terranav_jax.train.rundir import check_resume, stage_record
+    from terranav_jax.train.run import prepare_stage
+
+    _, trainer = tiny
+    stages = [{"name": "a"}, {"name": "c"},
+              {"name": "b", "load": {"pose": "a", "policy": ["a", "c"]}, "restarts": 2, "eval_every": CHUNK,
+               "eval_episodes": 3, "select_best": True}]
+    cfg = tiny_config(tmp_path, stages=stages)
+    run_dir = tmp_path / "run"
+    sources = {}
+    for i, name in enumerate(("a", "c")):  # two earlier stages with different parameters
+        sources[name] = jax.device_get(initial_params(run_dir, cfg, cfg.stages[i], trainer.net_cfg,
+                                                      jax.random.PRNGKey(10 + i)))
+        ckpt_lib.save_params_only(run_dir / name, 1, sources[name], {"stage": name})
+    assert not leaves_equal(sources["a"]["policy"], sources["c"]["policy"])
+    for r, policy_source in enumerate(("a", "c")):
+        _, state, _, ckpt = prepare_stage(run_dir, cfg, 2, trainer, restart=r)
+        params = jax.device_get(state.full_params())
+        assert leaves_equal(params["policy"], sources[policy_source]["policy"])
+        assert leaves_equal(params["pose"], sources["a"]["pose"])
+        ckpt.save(0, state, {"iteration": 0, "wall_s": 0.0, "stage_config": stage_record(cfg, cfg.stages[2].for_restart(r))})
+        ckpt.close()
+    check_resume(run_dir, cfg)  # each restart's checkpoint matches its own sources
+    _, again, _, ckpt = prepare_stage(run_dir, cfg, 2, trainer, restart=1)
+    ckpt.close()
+    assert leaves_equal(jax.device_get(again.full_params())["policy"], sources["c"]["policy"])
+    swapped = tiny_config(tmp_path, stages=stages[:2] + [{**stages[2], "load": {"pose": "a", "policy": ["c", "a"]}}])
+    with pytest.raises(ConfigError, match=r"stages\[2\]\(b\).*policy"):
+        check_resume(run_dir, swapped)  # a restart's sources are part of what it resumes
+    with pytest.raises(ConfigError, match=r"transfer\.load\.policy: a list is one source per restart: 3 sources"):
+        tiny_config(tmp_path, stages=stages[:2] + [{**stages[2], "load": {"policy": ["a", "c", "a"]}}])
+
+
 # ---------------------------------------------------------------- config errors (no compile)
 def test_bad_key_is_named(tmp_path):
     with pytest.raises(ConfigError, match=r"batch_sise.*did you mean 'batch_size'"):
@@ -778,8 +814,10 @@ def test_shipped_sensor_configs_validate():
     assert [s.task.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
     assert [s.transfer.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
     assert cfg.stages[3].transfer.load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
-                                  "policy": "stage2_image"}  # policy: the curriculum's warm start
-    assert [s.transfer.load.get("policy") for s in cfg.stages] == [None, "stage1_pose", "stage1_pose", "stage2_image"]
+                                  "policy": ["stage2_image", "stage3_point"]}  # one warm start per restart
+    assert [s.transfer.load.get("policy") for s in cfg.stages[:3]] == [None, "stage1_pose", "stage1_pose"]
+    assert [cfg.stages[3].for_restart(r).transfer.load["policy"] for r in range(cfg.stages[3].selection.restarts)] \
+        == ["stage2_image", "stage3_point"]
     assert [s.learner.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
     (five,) = load_config(CONFIG_DIR / "stage5_mixed.yaml", check_sources=False).stages  # stage 4 on a mixture
     assert (five.task.scenario, five.task.reward, five.transfer.freeze) == ("train_mixed", "R", ("pose", "image", "point"))

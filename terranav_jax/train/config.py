@@ -36,7 +36,8 @@ Command-line overrides `key=value` (value parsed as YAML):
 `transfer.load` maps a module ('pose', 'image', 'point', 'policy') to a source: the name of an
 EARLIER stage of the same config (its final parameters in this run), or a path to a stage
 directory of an earlier run (`runs/<run>/<stage>`; relative paths are relative to the
-current directory). Everything is checked before anything is compiled, and every error
+current directory); or a list of sources, one per restart (`selection.restarts`): restart r
+loads entry r. Everything is checked before anything is compiled, and every error
 names the key.
 
 Why no config library: the dataclasses are the schema (typed, frozen, hashable for jit),

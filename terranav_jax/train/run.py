@@ -102,7 +102,7 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
                   restart: int | None = None):
     """(trainer, state, meta) of a stage (or of one of its restarts): restored from its latest
     checkpoint, or fresh."""
-    stage = cfg.stages[index]
+    stage = cfg.stages[index].for_restart(restart or 0)
     net_cfg = net_config(cfg, stage)
     trainer = trainer or make_train(stage, net_cfg)
     key = restart_key(cfg, index, restart or 0)
@@ -130,8 +130,8 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
               trainer: Trainer | None = None, restart: int | None = None) -> dict:
     """Trains, selects and evaluates one stage (or, with `restart`, one of its restarts, in
-    its own directory with its own training key; see run_restarts)."""
-    stage = cfg.stages[index]
+    its own directory with its own training key and its own `load` sources; see run_restarts)."""
+    stage = cfg.stages[index].for_restart(restart or 0)
     stage_dir = stage_directory(run_dir, stage, restart)
     stage_dir.mkdir(parents=True, exist_ok=True)
     label = stage.name if restart is None else f"{stage.name}/restart_{restart}"
@@ -306,7 +306,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
 def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
                  trainer: Trainer | None = None) -> dict:
     """A stage with `restarts` = K > 1: K independent runs from the same start (the same
-    loaded modules), each with its own training key (`restart_key`), in
+    loaded modules, or restart r's own where `load` lists one source per restart), each with
+    its own training key (`restart_key`), in
     <stage>/restart_<r>/. They share the validation and the test episodes, and the restart
     whose kept parameters scored best on validation (select_best's order: success rate, then
     mean return; the lower index on a tie) becomes the stage's result: its files are copied

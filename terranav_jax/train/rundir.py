@@ -101,8 +101,10 @@ def check_resume(run_dir: Path, cfg: RunConfig) -> None:
     for i, stage in enumerate(cfg.stages):
         if (run_dir / stage.name / "done.json").exists():
             continue
-        dirs = [stage_directory(run_dir, stage)] + [stage_directory(run_dir, stage, r) for r in range(stage.selection.restarts)]
-        for d in dirs:
+        # a stage with restarts resumes its restarts only (its own folder gets the kept one's copy)
+        dirs = ([(stage_directory(run_dir, stage), stage.for_restart(0))] if stage.selection.restarts == 1 else
+                [(stage_directory(run_dir, stage, r), stage.for_restart(r)) for r in range(stage.selection.restarts)])
+        for d, as_run in dirs:
             steps = ckpt_lib.complete_steps(d / "checkpoints")
             if not steps or (d / "done.json").exists():
                 continue
@@ -110,7 +112,7 @@ def check_resume(run_dir: Path, cfg: RunConfig) -> None:
                 meta = ckpt_lib.read_meta(d, steps[-1])
             except Exception:  # noqa: BLE001 - unreadable: the restore reports it and falls back
                 continue
-            check_resume_config(meta.get("stage_config"), stage_record(cfg, stage), f"stages[{i}]({stage.name})",
+            check_resume_config(meta.get("stage_config"), stage_record(cfg, as_run), f"stages[{i}]({stage.name})",
                                 steps[-1])
 
 

@@ -68,13 +68,22 @@ class TaskConfig:
 class TransferConfig:
     """Modal separation: modules loaded from earlier stages, and which of them do not train."""
 
-    load: dict = dataclasses.field(default_factory=dict)  # module -> earlier stage name or stage dir
+    # module -> an earlier stage's name or a stage directory; or a list of them, one per restart
+    # (restart r loads entry r: restarts that start from different earlier policies)
+    load: dict = dataclasses.field(default_factory=dict)
     freeze: tuple[str, ...] = ()  # modules whose parameters do not train
 
     def check(self, p: str) -> None:
         for m, src in self.load.items():
-            if not isinstance(src, str) or not src:
-                raise ConfigError(f"{p}.load.{m}: expected an earlier stage name or a stage directory, got {src!r}")
+            for s in (src if isinstance(src, list) and src else [src]):
+                if not isinstance(s, str) or not s:
+                    raise ConfigError(f"{p}.load.{m}: expected an earlier stage name or a stage directory (or a "
+                                      f"list of them, one per restart), got {src!r}")
+
+    def for_restart(self, restart: int) -> "TransferConfig":
+        """The transfer of one restart: each per-restart list read at `restart`."""
+        return dataclasses.replace(self, load={m: src[restart] if isinstance(src, list) else src
+                                               for m, src in self.load.items()})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -231,6 +240,14 @@ class StageConfig:
         """Every section's own checks (validate.validate adds those across sections and stages)."""
         for name in SECTIONS:
             getattr(self, name).check(f"{p}.{name}")
+        for m, src in self.transfer.load.items():
+            if isinstance(src, list) and len(src) != self.selection.restarts:
+                raise ConfigError(f"{p}.transfer.load.{m}: a list is one source per restart: {len(src)} sources "
+                                  f"for selection.restarts = {self.selection.restarts}")
+
+    def for_restart(self, restart: int) -> "StageConfig":
+        """The stage as one of its restarts trains it (its own `load` sources)."""
+        return dataclasses.replace(self, transfer=self.transfer.for_restart(restart))
 
 
 @dataclasses.dataclass(frozen=True)

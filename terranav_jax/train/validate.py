@@ -132,7 +132,8 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                                   f"transfer.load.{m}: <source>)")
         if set(freeze) == set(modules):
             raise ConfigError(f"{p}.transfer.freeze: every module is frozen; nothing would train")
-        for m, src in load.items():
+        sources = [(m, src) for m, srcs in load.items() for src in dict.fromkeys(srcs if isinstance(srcs, list) else [srcs])]
+        for m, src in sources:  # every restart's source (a per-restart list names one each)
             if m not in modules:
                 raise ConfigError(f"{p}.transfer.load.{m}: module {m!r} is not in this stage's network (modules: "
                                   f"{modules})")
