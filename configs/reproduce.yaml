@@ -11,7 +11,8 @@
 # (default evaluation scenes: the test scenes (a)-(e)), rows. A row: name, config (a training
 # config) or policy (straight / random: no training), overrides (key=value as on the train
 # command line; {row} is that earlier row's run folder at the same seed), results (table IV / V /
-# VI / VII, algorithm (the table's row key), stage (default: the run's last), scenes, protocol
+# VI / VII, algorithm (the table's row key), stage (default: the run's last), note (how this row
+# was trained differently from the rows it is compared with: shown in its table), scenes, protocol
 # (fixed_seed, random or centreline; default fixed_seed), episodes (default episodes_per_scene;
 # Table V's rows default to the paper's scene, protocol and episodes), reference: the run '<row>'
 # or stage '<row>/<stage>' whose budget this one must reach).
@@ -27,7 +28,8 @@ rows:
   - name: curriculum
     config: configs/curriculum.yaml
     results:
-      - {table: VII, algorithm: pose_image_point, stage: stage4_full}
+      - {table: VII, algorithm: pose_image_point, stage: stage4_full,
+         note: "stage 4's two restarts start from stage 2's and stage 3's policies (Pose+Image, Pose+Point: both from their one; Laser-, RGB-only: fresh)"}
       - {table: VI, algorithm: pose_image, stage: stage2_image, scenes: [flat_obstacle]}
       - {table: IV, algorithm: separated, stage: stage4_full, reference: curriculum}  # the whole run's budget
       # Table V: each stage on the scene that adds its modality, beside the pose stage there

@@ -49,7 +49,7 @@ def tiny_plan(tmp_path_factory):
                      {"table": "V", "algorithm": "pose_flat_open", "stage": "a", "scenes": [str(tmp / "short.yaml")],
                       "episodes": EPISODES}]},
         {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}", "freeze=[pose]"],
-         "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a"},
+         "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a", "note": "pose from first"},
                      {"table": "VI", "algorithm": "resnet18", "reference": "first/a"},
                      {"table": "IV", "algorithm": "non_separated", "reference": "first"}]},
     ]
@@ -98,6 +98,8 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
         assert len(e["convergence_episode"]["per_seed"]) == 2 and e["train_wall_s"]["mean"] > 0
     md = out["markdown"].read_text()
     assert "Table VII" in md and "Table VI" in md and "Table IV" in md and "`second`: 2/2 seeds" in md
+    assert second["note"] == "pose from first" and "(reference first/a: 48); pose from first |" in md  # how it differs
+    assert by_alg["VI", "resnet18"]["note"] == "" and "pose from first" not in md.split("## Table VI:")[1]
     assert "## Table V:" in md and f"{EPISODES} episodes, `random`" in md and " / 1.00 |" in md  # paper: 100 %
     assert "/ 3.409" in md and "/ 1364" in md  # the paper's numbers beside ours (Tables IV and VI)
     for fig in out["figures"].values():  # Figs. 6-8 from the same runs (empty tables: a placeholder)

@@ -51,6 +51,7 @@ class Result:
     reference: str | None  # "<row>" (a whole run) or "<row>/<stage>"
     protocol: str = "fixed_seed"  # terranav_jax.evaluate's --protocol
     episodes: int | None = None  # episodes a scene (None: the plan's episodes_per_scene)
+    note: str = ""  # how this row was trained differently from the rows it is compared with (in its table)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -196,9 +197,9 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
         if not isinstance(x, dict):
             _fail(path, w, f"expected a mapping, got {x!r}")
         for k in x:
-            if k not in {"table", "algorithm", "stage", "scenes", "protocol", "episodes", "reference"}:
-                _fail(path, f"{w}.{k}", "unknown key (known: algorithm, episodes, protocol, reference, scenes, stage, "
-                      "table)")
+            if k not in {"table", "algorithm", "stage", "scenes", "protocol", "episodes", "reference", "note"}:
+                _fail(path, f"{w}.{k}", "unknown key (known: algorithm, episodes, note, protocol, reference, scenes, "
+                      "stage, table)")
         table = x.get("table")
         if table not in TABLES:
             _fail(path, f"{w}.table", f"one of {list(TABLES)}, got {table!r}")
@@ -224,8 +225,11 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
                 load_scenario(s)
             except ScenarioError as e:
                 _fail(path, f"{w}.scenes", str(e))
+        note = x.get("note", "")
+        if not isinstance(note, str):
+            _fail(path, f"{w}.note", f"a string, got {note!r}")
         out.append(Result(table=table, algorithm=x["algorithm"], stage=x.get("stage"), scenes=scenes, reference=ref,
-                          protocol=protocol, episodes=episodes))
+                          protocol=protocol, episodes=episodes, note=note.strip()))
     return Row(name=name, config=config, policy=policy, overrides=tuple(overrides), results=tuple(out))
 
 

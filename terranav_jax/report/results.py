@@ -94,7 +94,7 @@ def collect_results(plan: Plan) -> list[dict]:
             stage = evaluated_stage(row_config(plan, row, plan.seeds[0]), result) if row.learned else None
             entry = {
                 "table": result.table, "algorithm": result.algorithm, "title": TABLES[result.table][result.algorithm][0],
-                "learned": row.learned, "row": row.name, "stage": stage,
+                "learned": row.learned, "row": row.name, "stage": stage, "note": result.note,
                 "env_steps": own, "reference": result.reference, "reference_env_steps": ref,
                 "seeds": seeds, "planned_seeds": list(plan.planned_seeds if row.learned else plan.planned_seeds[:1]),
                 "episodes_per_scene": plan.episodes(result), "scenes": list(result.scenes),
@@ -121,7 +121,7 @@ def _who(e: dict) -> str:
     done = f"{len(e['seeds'])}/{len(e['planned_seeds'])} seeds" if e["learned"] else "no training"
     budget = "" if not e["learned"] else f"; {e['env_steps']:,} env steps" + (
         f" (reference {e['reference']}: {e['reference_env_steps']:,})" if e["reference_env_steps"] else "")
-    return f"`{e['row']}`: {done}{budget}"
+    return f"`{e['row']}`: {done}{budget}" + (f"; {e['note']}" if e.get("note") else "")
 
 
 def markdown(plan: Plan, results: list[dict]) -> str:

@@ -55,6 +55,7 @@ stages:
     select_best: true
     screen_episodes: 0
     screen_margin: 0.15
+    stop_decided: true
     restarts: 1
     success_bar: 0.95
   sensors: {}
@@ -113,6 +114,7 @@ stages:
     select_best: true
     screen_episodes: 0
     screen_margin: 0.15
+    stop_decided: true
     restarts: 1
     success_bar: 0.9
   sensors:
@@ -175,6 +177,7 @@ stages:
     select_best: true
     screen_episodes: 20
     screen_margin: 0.2
+    stop_decided: true
     restarts: 2
     success_bar: 0.85
   sensors:
@@ -201,7 +204,9 @@ stages:
       pose: stage1_pose
       image: stage2_image
       point: stage3_point
-      policy: stage2_image
+      policy:
+      - stage2_image
+      - stage3_point
     freeze:
     - pose
     - image
@@ -241,6 +246,7 @@ stages:
     select_best: true
     screen_episodes: 20
     screen_margin: 0.2
+    stop_decided: true
     restarts: 2
     success_bar: 0.9
   sensors:

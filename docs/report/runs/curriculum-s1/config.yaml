@@ -204,7 +204,9 @@ stages:
       pose: stage1_pose
       image: stage2_image
       point: stage3_point
-      policy: stage2_image
+      policy:
+      - stage2_image
+      - stage3_point
     freeze:
     - pose
     - image
