@@ -4,6 +4,7 @@ has no data (the figure then says so), so a report always has every figure file.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import matplotlib
@@ -49,8 +50,14 @@ def plot_reward_curves(curves: list[tuple[str, np.ndarray]], path, title: str, w
         _empty(path, title, empty_message)
         return path
     fig, ax = plt.subplots(figsize=(9, 5))
-    for i, (label, r) in enumerate(curves):
-        c = PATH_COLOURS[i % len(PATH_COLOURS)]
+    # one colour per algorithm, one line style per seed of it ("<algorithm> (seed <n>)" labels)
+    groups = list(dict.fromkeys(re.sub(r" \(seed \d+\)$", "", label) for label, _ in curves))
+    seen: dict[str, int] = {}
+    for label, r in curves:
+        group = re.sub(r" \(seed \d+\)$", "", label)
+        c = PATH_COLOURS[groups.index(group) % len(PATH_COLOURS)]
+        ls = ("-", "--", ":", "-.")[seen.setdefault(group, 0) % 4]
+        seen[group] += 1
         x = np.arange(r.size)
         s = M.smooth(r, window)
         ax.plot(x, r, color=c, alpha=0.18, lw=0.8)
@@ -62,7 +69,7 @@ def plot_reward_curves(curves: list[tuple[str, np.ndarray]], path, title: str, w
             lab += f" (converged at ep. {e}, value {conv['value']:.0f})"
         else:
             lab += " (not converged)"
-        ax.plot(x, s, color=c, lw=2.2, label=lab)
+        ax.plot(x, s, color=c, lw=2.2, ls=ls, label=lab)
     if span is not None:
         ax.axvspan(span[0], span[1], color="0.85", alpha=0.35, zorder=0, label=f"episodes {span[0]}-{span[1]} (Table VI)")
     ax.set_xlabel("training episode")
@@ -72,7 +79,10 @@ def plot_reward_curves(curves: list[tuple[str, np.ndarray]], path, title: str, w
     handles, labels = ax.get_legend_handles_labels()
     handles.append(Line2D([], [], color="0.4", alpha=0.3, lw=1))
     labels.append(f"raw returns (faint); bold: {window}-episode trailing mean; dot: convergence")
-    ax.legend(handles, labels, loc="best", fontsize=8, framealpha=0.9)
+    if len(curves) > 4:  # many curves: the legend beside the axes, not over the curves
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
+    else:
+        ax.legend(handles, labels, loc="best", fontsize=8, framealpha=0.9)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
