@@ -224,7 +224,7 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
     import chex
 
     from terranav_jax.train.resolve import net_config
-    from terranav_jax.train.dqn import make_train
+    from terranav_jax.train.learners import make_trainer
 
     if config is not None:
         cfg, stage = file_stage_config(config, num_envs)
@@ -235,7 +235,7 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
     reset_peak_rss()
     chex.clear_trace_counter()  # the chunk asserts one trace per trainer; a process may time several
     t0 = time.perf_counter()
-    trainer = make_train(stage, net_config(cfg, stage), devices=devs if devs else None)
+    trainer = make_trainer(stage, net_config(cfg, stage), devices=devs if devs else None)
     state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(seed)))
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -59,6 +59,10 @@ class NetConfig:
     # FC ("their respective fully connected layers", III-C).
     lstm_hidden: int = 640
     head_hidden: int = 512
+    # LayerNorm before the activation of the policy's hidden layers (the trunk without an LSTM,
+    # the value and advantage streams): what PQN (train/pqn.py) relies on in place of a target
+    # network. Off in the paper's network; a policy loads only from one with the same setting.
+    layer_norm: bool = False
     num_actions: Optional[int] = None  # None: the size of the lattice action space
 
     def __post_init__(self):

@@ -80,6 +80,11 @@ class DuelingPolicy(nn.Module):
     def __call__(self, frames, current):
         """frames (B, T, F) earliest -> latest; current (B, E) features of the newest frame."""
         cfg = self.cfg
+
+        def hidden(x, features, name):  # Dense (+ LayerNorm when cfg.layer_norm) + LeakyReLU
+            x = nn.Dense(features, name=name)(x)
+            return leaky_relu(nn.LayerNorm(name=f"{name}_norm")(x) if cfg.layer_norm else x)
+
         self.sow("intermediates", "frame_features", frames)
         if cfg.use_lstm:
             cell = nn.OptimizedLSTMCell(cfg.lstm_hidden, name="lstm")
@@ -88,13 +93,11 @@ class DuelingPolicy(nn.Module):
             for t in range(frames.shape[1]):  # unrolled: T = 4 is static and small
                 carry, trunk = cell(carry, frames[:, t])
         else:
-            trunk = leaky_relu(nn.Dense(cfg.lstm_hidden, name="trunk")(frames[:, -1]))
+            trunk = hidden(frames[:, -1], cfg.lstm_hidden, "trunk")
         self.sow("intermediates", "trunk", trunk)
         x = jnp.concatenate([trunk, current], axis=-1)  # point features join AFTER the LSTM
-        value = nn.Dense(1, name="value")(leaky_relu(nn.Dense(cfg.head_hidden, name="value_hidden")(x)))
-        advantage = nn.Dense(cfg.num_actions, name="advantage")(
-            leaky_relu(nn.Dense(cfg.head_hidden, name="advantage_hidden")(x))
-        )
+        value = nn.Dense(1, name="value")(hidden(x, cfg.head_hidden, "value_hidden"))
+        advantage = nn.Dense(cfg.num_actions, name="advantage")(hidden(x, cfg.head_hidden, "advantage_hidden"))
         self.sow("intermediates", "state_value", value)
         self.sow("intermediates", "advantages", advantage)
         return value + advantage - advantage.mean(axis=-1, keepdims=True)  # eq. (3)

@@ -107,6 +107,47 @@ def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict
     return row, dtypes
 
 
+def split_calls(net: QNetwork):
+    """(encode, head) of the network on split parameters: encode(trainable, frozen, module, x)
+    is one module's features, head(trainable, frozen, features) the Q-values."""
+
+    def variables(params, frozen_params):
+        return {"params": {**frozen_params, **params}}
+
+    def encode(params, frozen_params, module, x):
+        return net.apply(variables(params, frozen_params), module, x, method=QNetwork.encode)
+
+    def head(params, frozen_params, features):
+        return net.apply(variables(params, frozen_params), features, method=QNetwork.head)
+
+    return encode, head
+
+
+def step_metrics(m: dict, reward, eps) -> dict:
+    """An iteration's metrics from the envs' step metrics `m` (per env, `valid` among them):
+    what the host logs (episodes from episode_done & valid; means over the valid envs)."""
+    valid = m["valid"]
+    n_valid = jnp.maximum(jnp.sum(valid), 1)
+    return {
+        "episode_done": m["episode_done"] & valid,
+        **{k: m[k] for k in EPISODE_KEYS},
+        "epsilon": eps,
+        "reward_mean": jnp.sum(jnp.where(valid, reward, 0.0)) / n_valid,
+        "invalid_frac": 1.0 - jnp.mean(valid.astype(jnp.float32)),
+        **{k: jnp.sum(jnp.where(valid, m[k], 0.0)) / n_valid for k in REWARD_TERM_KEYS},
+    }
+
+
+def push_features(history, features, step):
+    """(history, stacked): the newest frame's features (N, F) written into the feature history
+    (N, HISTORY, F) at each env's step, and the stack of frames t-9, t-6, t-3, t read from it
+    (N, 4, F), by the env's history rule (a fresh episode repeats its first frame)."""
+    put = history.at[jnp.arange(history.shape[0]), step % HISTORY].set(features)
+    history = jnp.where((step == 0)[:, None, None], features[:, None, :], put)
+    lags = jnp.asarray(FRAME_LAGS, jnp.int32)
+    return history, jnp.take_along_axis(history, ((step[:, None] - lags[None, :]) % HISTORY)[:, :, None], 1)
+
+
 def epsilon(stage: StageConfig, env_steps):
     """Table III schedule, read as max(eps_min, ...) (see the module docstring)."""
     c = stage.collection
@@ -164,6 +205,7 @@ class Trainer(NamedTuple):
     mesh: Any = None  # jax.sharding.Mesh over the 'data' axis, or None (one device)
     shardings: Any = None  # TrainState-shaped prefix of NamedShardings, or None
     shard: Callable = jax.device_put  # TrainState (host or device) -> placed on `shardings`
+    with_params: Callable = None  # (state, trainable modules) -> state acting and learning with them
 
     def __call__(self, key):
         return self.train(key)
@@ -191,7 +233,6 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     stacked = tuple(m for m in modules if m in STACKED)
     feat_shape = feature_shapes(net_cfg)
     lags = FRAME_LAGS
-    lag_index = jnp.asarray(lags, jnp.int32)
     rows = replay.capacity_rows(stage.replay.buffer_size, num_envs)
     # Updates start once this many rows are written (2: a row and its successor).
     # (n-step returns need n successors: n + 1 rows.)
@@ -200,14 +241,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     transforms = [optax.clip_by_global_norm(stage.learner.max_grad_norm)] if stage.learner.max_grad_norm > 0 else []
     tx = optax.chain(*transforms, optax.adam(learning_rate(stage, start_rows)))
 
-    def variables(params, frozen_params):
-        return {"params": {**frozen_params, **params}}
-
-    def encode(params, frozen_params, module, x):
-        return net.apply(variables(params, frozen_params), module, x, method=QNetwork.encode)
-
-    def head(params, frozen_params, features):
-        return net.apply(variables(params, frozen_params), features, method=QNetwork.head)
+    encode, head = split_calls(net)
 
     # ------------------------------------------------------------------ what a row stores
     def newest(obs, module):
@@ -303,12 +337,8 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
                 continue
             f = encode(state.params, state.frozen, m, newest(obs, m))  # (N, F)
             row[m] = f
-            if m in STACKED:  # the env's history rule: a fresh episode repeats its first frame
-                h = history[m]
-                put = h.at[jnp.arange(num_envs), step % HISTORY].set(f)
-                h = jnp.where((step == 0)[:, None, None], f[:, None, :], put)
-                history[m] = h
-                feats[m] = jnp.take_along_axis(h, ((step[:, None] - lag_index[None, :]) % HISTORY)[:, :, None], 1)
+            if m in STACKED:
+                history[m], feats[m] = push_features(history[m], f, step)
             else:
                 feats[m] = f
         return feats, row, history
@@ -359,19 +389,10 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         carry = (state.params, state.target_params, state.opt_state, state.grad_steps)
         (params, target, opt_state, grad_steps), loss, q_mean = jax.lax.cond(ready, learn, skip, carry)
 
-        valid = m["valid"]
-        reward = env_state.env.reward
-        metrics = {
-            "episode_done": m["episode_done"] & valid,
-            **{k: m[k] for k in EPISODE_KEYS},
-            "loss": loss,
-            "updated": ready,  # gradient steps ran in this iteration (loss is NaN when not)
-            "q_mean": q_mean,
-            "epsilon": eps,
-            "reward_mean": jnp.sum(jnp.where(valid, reward, 0.0)) / jnp.maximum(jnp.sum(valid), 1),
-            "invalid_frac": 1.0 - jnp.mean(valid.astype(jnp.float32)),
-            **{k: jnp.sum(jnp.where(valid, m[k], 0.0)) / jnp.maximum(jnp.sum(valid), 1) for k in REWARD_TERM_KEYS},
-        }
+        metrics = {**step_metrics(m, env_state.env.reward, eps),
+                   "loss": loss,
+                   "updated": ready,  # gradient steps ran in this iteration (loss is NaN when not)
+                   "q_mean": q_mean}
         new_state = state.replace(params=params, target_params=target, opt_state=opt_state, buffer=buffer,
                                   env=env_state, features=history, key=key, iteration=state.iteration + 1,
                                   grad_steps=grad_steps)
@@ -405,11 +426,26 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     update_jit = jax.jit(update)
 
     def init_state(key, params=None):
-        if params is None:
-            params = jax.jit(lambda k: net.init(jax.random.split(k, 3)[1], dummy_observation(net_cfg))["params"])(key)
+        params = params if params is not None else fresh_params(net, net_cfg, key)
         if mesh is not None:  # the inputs replicated on the mesh (they may sit on one device)
             key, params = sharding.put((key, params), sharding.replicated(mesh))
         return init_jit(key, params)
+
+    return Trainer(init=init, init_state=init_state, chunk=chunk, train=whole_stage(stage, init_state, chunk),
+                   loss_fn=loss_fn, update=update_jit,
+                   tx=tx, net=net, env=env, venv=venv, stage=stage, net_cfg=net_cfg, observe=jax.jit(observe),
+                   frozen=frozen, cached=cached,
+                   mesh=mesh, shardings=shardings, shard=shard,
+                   with_params=lambda state, trainable: state.replace(params=trainable, target_params=trainable))
+
+
+def fresh_params(net: QNetwork, net_cfg: NetConfig, key) -> dict:
+    """Every module's initial parameters, drawn as `init` draws them from the same key."""
+    return jax.jit(lambda k: net.init(jax.random.split(k, 3)[1], dummy_observation(net_cfg))["params"])(key)
+
+
+def whole_stage(stage: StageConfig, init_state: Callable, chunk: Callable) -> Callable:
+    """key -> (final state, every iteration's metrics): init, then every chunk of the stage."""
 
     def train(key):
         state = init_state(key)
@@ -419,10 +455,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
             outs.append(metrics)
         return state, jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
-    return Trainer(init=init, init_state=init_state, chunk=chunk, train=train, loss_fn=loss_fn, update=update_jit,
-                   tx=tx, net=net, env=env, venv=venv, stage=stage, net_cfg=net_cfg, observe=jax.jit(observe),
-                   frozen=frozen, cached=cached,
-                   mesh=mesh, shardings=shardings, shard=shard)
+    return train
 
 
 def state_shardings(mesh, like: TrainState) -> TrainState:

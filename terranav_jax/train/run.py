@@ -37,7 +37,8 @@ from terranav_jax.train import files
 from terranav_jax.train.checkpoint import stage_dir_has_checkpoint
 from terranav_jax.train.config import ConfigError, RunConfig, StageConfig
 from terranav_jax.train.resolve import net_config
-from terranav_jax.train.dqn import Trainer, make_train, split_params
+from terranav_jax.train.dqn import Trainer, split_params
+from terranav_jax.train.learners import make_trainer
 from terranav_jax.train.evaluate import evaluate_policy, evaluator
 from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key
 from terranav_jax.train.logs import StageLogger, describe
@@ -104,7 +105,7 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
     checkpoint, or fresh."""
     stage = cfg.stages[index].for_restart(restart or 0)
     net_cfg = net_config(cfg, stage)
-    trainer = trainer or make_train(stage, net_cfg)
+    trainer = trainer or make_trainer(stage, net_cfg)
     key = restart_key(cfg, index, restart or 0)
     k_init, k_params = jax.random.split(key)
     ckpt = ckpt_lib.StageCheckpointer(stage_directory(run_dir, stage, restart))
@@ -263,7 +264,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         if selected["iteration"] != iteration:
             chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.full_params())))
             trainable, _ = split_params(chosen, trainer.frozen)
-            state = state.replace(params=trainable, target_params=trainable)
+            state = trainer.with_params(state, trainable)
             save(iteration)  # the stage's result (what later stages load) holds the selected parameters
         print(f"[{label}] select_best: parameters of iteration {selected['iteration']} "
               f"(validation success {selected['success_rate']:.2f})", file=sys.stderr, flush=True)
@@ -315,7 +316,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     every restart. Its wall_s and env_steps count all K runs. Each restart resumes on its
     own, and a finished one is not rerun."""
     stage = cfg.stages[index]
-    trainer = trainer or make_train(stage, net_config(cfg, stage))  # one compile for every restart
+    trainer = trainer or make_trainer(stage, net_config(cfg, stage))  # one compile for every restart
     results = []
     for r in range(stage.selection.restarts):
         done = stage_directory(run_dir, stage, r) / "done.json"

@@ -117,8 +117,11 @@ class CollectionConfig:
 
 @dataclasses.dataclass(frozen=True)
 class LearnerConfig:
-    """The dueling double DQN (Table III): updates, optimiser, targets."""
+    """The learner: the dueling double DQN with replay (Table III; `algorithm: dqn`, the default)
+    or PQN (`algorithm: pqn`, train/pqn.py: lambda-returns over each rollout of every env, no
+    replay, no target network). Keys a learner does not use are ignored by it."""
 
+    algorithm: str = "dqn"  # 'dqn' (train/dqn.py) or 'pqn' (train/pqn.py)
     batch_size: int = 1024  # 1024 pose stage, 32 image/point stages
     updates_per_iteration: int = 1  # gradient steps per update round
     update_every: int = 1  # iterations between update rounds
@@ -137,9 +140,18 @@ class LearnerConfig:
     target_update: str = "period"  # 'period' (hard copy) or 'polyak'
     target_period: int = 50  # gradient steps between hard copies
     tau: float = 0.005  # Polyak rate per gradient step
+    # PQN only: a rollout of `rollout_length` iterations of every env, then `epochs` passes over
+    # its rollout_length x num_envs transitions in `minibatches` gradient steps each, toward
+    # lambda-returns with `td_lambda` (0: one-step targets, 1: Monte Carlo returns)
+    rollout_length: int = 16
+    td_lambda: float = 0.65
+    epochs: int = 2
+    minibatches: int = 4
 
     def check(self, p: str) -> None:
-        for key in ("batch_size", "updates_per_iteration", "update_every", "target_period"):
+        _one_of(f"{p}.algorithm", self.algorithm, ("dqn", "pqn"))
+        for key in ("batch_size", "updates_per_iteration", "update_every", "target_period", "rollout_length",
+                    "epochs", "minibatches"):
             _positive(f"{p}.{key}", getattr(self, key))
         for key in ("learning_starts", "max_grad_norm", "reward_scale"):
             _positive(f"{p}.{key}", getattr(self, key), allow_zero=True)
@@ -155,6 +167,7 @@ class LearnerConfig:
         _one_of(f"{p}.target_update", self.target_update, ("period", "polyak"))
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"{p}.tau: must be in (0, 1], got {self.tau}")
+        _within(f"{p}.td_lambda", self.td_lambda, 0.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

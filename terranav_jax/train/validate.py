@@ -48,6 +48,11 @@ def _check_source(key: str, module: str, cfg: RunConfig, stage: StageConfig, sou
     if module == "policy" and theirs.lattice_reading != task.lattice_reading:
         raise ConfigError(f"{key}: stage {source.name!r} has other actions (lattice_reading "
                           f"{theirs.lattice_reading!r}, here {task.lattice_reading!r}); its Q head cannot be loaded")
+    if module == "policy":
+        norm_there, norm_here = net_config(source_cfg, source).layer_norm, net_config(cfg, stage).layer_norm
+        if norm_there != norm_here:
+            raise ConfigError(f"{key}: stage {source.name!r} has net.layer_norm {norm_there}, here {norm_here}; "
+                              f"a policy loads only into a network with the same setting")
 
 
 def _source_stage(path: Path) -> tuple[RunConfig, StageConfig] | None:
@@ -101,26 +106,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
         if sel.eval_every % col.chunk_iterations:
             raise ConfigError(f"{p}.selection.eval_every: must be a multiple of collection.chunk_iterations "
                               f"({col.chunk_iterations}), got {sel.eval_every}")
-        rows = st.replay.buffer_size // col.num_envs
-        if rows < 16:
-            raise ConfigError(f"{p}.replay.buffer_size: must hold at least 16 steps per env "
-                              f"({16 * col.num_envs} transitions for {col.num_envs} envs), got {st.replay.buffer_size}")
-        if learner.learning_starts > st.replay.buffer_size:
-            raise ConfigError(f"{p}.learner.learning_starts: {learner.learning_starts} is more than "
-                              f"replay.buffer_size {st.replay.buffer_size}")
-        if learner.learning_starts >= col.iterations * col.num_envs:
-            raise ConfigError(f"{p}.learner.learning_starts: {learner.learning_starts} env steps is not less than the "
-                              f"stage's {col.iterations * col.num_envs} env steps (iterations x num_envs): it would "
-                              f"never learn")
-        # memory of the replay buffer
-        from terranav_jax.train.dqn import replay_row
-        from terranav_jax.train.replay import bytes_per_transition
-
-        need = bytes_per_transition(*replay_row(net_cfg, st.transfer.freeze, st.replay.buffer_dtype)) * rows * col.num_envs
-        total = _physical_memory()
-        if total and need > memory_limit_frac * total:
-            raise ConfigError(f"{p}.replay.buffer_size: {st.replay.buffer_size} transitions need {need / 2**30:.1f} "
-                              f"GiB, more than {memory_limit_frac:.0%} of this machine's {total / 2**30:.1f} GiB")
+        if learner.algorithm == "pqn":  # no replay: the rollout is the data (train/pqn.py)
+            _check_pqn(p, st)
+        else:
+            _check_replay(p, st, net_cfg, memory_limit_frac)
         # modal separation
         load, freeze = st.transfer.load, st.transfer.freeze
         for m in freeze:
@@ -163,3 +152,39 @@ def _physical_memory() -> int:
         return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):  # pragma: no cover
         return 0
+
+
+def _check_replay(p: str, st, net_cfg, memory_limit_frac: float) -> None:
+    """The DQN learner's replay: its size against the envs, learning_starts and the memory."""
+    col, learner = st.collection, st.learner
+    rows = st.replay.buffer_size // col.num_envs
+    if rows < 16:
+        raise ConfigError(f"{p}.replay.buffer_size: must hold at least 16 steps per env "
+                          f"({16 * col.num_envs} transitions for {col.num_envs} envs), got {st.replay.buffer_size}")
+    if learner.learning_starts > st.replay.buffer_size:
+        raise ConfigError(f"{p}.learner.learning_starts: {learner.learning_starts} is more than "
+                          f"replay.buffer_size {st.replay.buffer_size}")
+    if learner.learning_starts >= col.iterations * col.num_envs:
+        raise ConfigError(f"{p}.learner.learning_starts: {learner.learning_starts} env steps is not less than the "
+                          f"stage's {col.iterations * col.num_envs} env steps (iterations x num_envs): it would "
+                          f"never learn")
+    # memory of the replay buffer
+    from terranav_jax.train.dqn import replay_row
+    from terranav_jax.train.replay import bytes_per_transition
+
+    need = bytes_per_transition(*replay_row(net_cfg, st.transfer.freeze, st.replay.buffer_dtype)) * rows * col.num_envs
+    total = _physical_memory()
+    if total and need > memory_limit_frac * total:
+        raise ConfigError(f"{p}.replay.buffer_size: {st.replay.buffer_size} transitions need {need / 2**30:.1f} "
+                          f"GiB, more than {memory_limit_frac:.0%} of this machine's {total / 2**30:.1f} GiB")
+
+
+def _check_pqn(p: str, st) -> None:
+    col, learner = st.collection, st.learner
+    if col.chunk_iterations % learner.rollout_length:
+        raise ConfigError(f"{p}.learner.rollout_length: collection.chunk_iterations ({col.chunk_iterations}) must be a "
+                          f"multiple of it (a chunk is whole rollouts), got {learner.rollout_length}")
+    samples = learner.rollout_length * col.num_envs
+    if samples % learner.minibatches:
+        raise ConfigError(f"{p}.learner.minibatches: must divide rollout_length x num_envs ({samples}), "
+                          f"got {learner.minibatches}")
