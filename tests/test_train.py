@@ -433,7 +433,10 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
     def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0):
         seed = abs(hash((float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(params))),
                          tuple(np.asarray(key).tolist())))) % 2**32
-        success = np.random.default_rng(seed).random(num) < 0.5
+        # each evaluation its own success rate, so that some fall below the best and stop early
+        # whatever the training's float rounding on this machine (the seed depends on it)
+        rng = np.random.default_rng(seed)
+        success = rng.random(num) < rng.uniform(0.05, 0.95)
         finished = np.ones(num, bool)
         if need:  # the rollout's rule, episodes ending in order
             failures = np.cumsum(~success)
@@ -451,7 +454,7 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
     out = {}
     for stop in (False, True):
         ran.clear()
-        cfg = tiny_config(tmp_path, iterations=4 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
+        cfg = tiny_config(tmp_path, iterations=6 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
                           screen_episodes=4, screen_margin=0.25, stop_decided=stop)
         result = run_stage(tmp_path / f"stop{stop}", cfg, 0, StopFlag(), progress=False, trainer=trainer)
         with (tmp_path / f"stop{stop}" / "a" / "evals.csv").open() as f:
