@@ -121,6 +121,35 @@ def test_truncated_run_files_are_named(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+def test_a_run_folder_trains_in_one_process_at_a_time(tmp_path):
+    """A second trainer on a folder that another process trains is refused by name, before it
+    builds anything; a holder that dies (even by SIGKILL) leaves no stale lock."""
+    from terranav_jax.train.run import run
+    from terranav_jax.train.rundir import create_run_dir, training_lock
+
+    cfg = tiny_config(tmp_path / "runs")
+    run_dir = create_run_dir(cfg, tmp_path / "runs" / "held")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from terranav_jax.train.rundir import training_lock\n"
+                               "with training_lock(sys.argv[1]):\n    print('held', flush=True); time.sleep(600)",
+         str(run_dir)], stdout=subprocess.PIPE, text=True, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    try:
+        lines = iter(holder.stdout.readline, "")  # mujoco may print import notices first
+        assert any(line.strip() == "held" for line in lines)
+        with pytest.raises(files.RunFileError, match=rf"held: another process \(pid {holder.pid}\) is training"):
+            run(cfg, run_dir, progress=False)
+        assert not (run_dir / "a").exists()  # refused before the stage started
+    finally:
+        holder.kill()
+        holder.wait()
+    with training_lock(run_dir):  # the killed holder's lock went with it
+        with pytest.raises(files.RunFileError, match="another process"):  # and this one is exclusive too
+            with training_lock(run_dir):
+                pass
+    with training_lock(run_dir):  # released on leaving the block
+        pass
+
+
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path, monkeypatch):
     target = tmp_path / "summary.json"
     files.write_json(target, {"old": 1})

@@ -42,7 +42,7 @@ from terranav_jax.train.learners import make_trainer
 from terranav_jax.train.evaluate import evaluate_policy, evaluator
 from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key
 from terranav_jax.train.logs import StageLogger, describe
-from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir,
+from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir, training_lock,
                                        stage_directory, stage_record)
 from terranav_jax.train.selection import BestParams, best_restart, fewest_successes, should_validate
 
@@ -369,7 +369,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
             results = files.read_json(summary_path).get("stages", {})
         except files.RunFileError as e:
             print(f"[train] {e}; rebuilding it from the stages' done.json", file=sys.stderr, flush=True)
-    with StopFlag() as stop:
+    with training_lock(run_dir), StopFlag() as stop:
         for i, stage in enumerate(cfg.stages):
             done = run_dir / stage.name / "done.json"
             if done.exists():

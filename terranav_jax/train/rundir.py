@@ -4,6 +4,7 @@ report read runs through it).
 
   <out_dir>/<name>-<timestamp>/      one run (and a <name>-latest link to it)
     config.yaml                      the resolved config (every stage fully written out)
+    train.lock                       held (flock) by the one process training the run
     summary.json                     per stage: wall time, env steps, env-steps/s, greedy eval
     <stage>/                         one stage (train/run.py lists its files)
     <stage>/restart_<r>/             restarts > 1: each restart's own files
@@ -11,9 +12,11 @@ report read runs through it).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import datetime as _dt
+import fcntl
 import functools
 import json
 import os
@@ -53,6 +56,33 @@ def create_run_dir(cfg: RunConfig, run_dir) -> Path:
     run_dir.mkdir(parents=True)
     files.write_text(run_dir / "config.yaml", yaml.safe_dump(to_dict(cfg), sort_keys=False))
     return run_dir
+
+
+@contextlib.contextmanager
+def training_lock(run_dir):
+    """Holds the run folder for this process while it trains, so that a second `train --resume`
+    or `reproduce` on the same folder stops with a one-line error instead of writing the same
+    checkpoints and logs. An flock: the kernel drops it when the process ends, however it ends,
+    so a crash leaves no stale lock (the file itself stays, holding the last holder's pid)."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "train.lock"
+    f = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "unknown"
+            raise files.RunFileError(f"{run_dir}: another process (pid {holder}) is training this run; "
+                                     f"wait for it or stop it") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        yield path
+    finally:
+        f.close()  # closing the file releases the flock
 
 
 def read_config(run_dir, overrides: list[str] | None = None) -> RunConfig:
