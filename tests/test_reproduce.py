@@ -233,3 +233,13 @@ def test_table_v_results_default_to_the_papers_setup(tmp_path):
                      "c-s0-a-rugged_open-n10-e0-centreline.json", f"c-s0-a-test_a_boulders-n{EPISODES}-e0.json"]
     quick = P.load_plan(path, episodes=3)
     assert [quick.episodes(r) for r in quick.row("c").results] == [3, 3, 3, 3]
+
+
+def test_a_cell_says_how_many_seeds_it_stands_for():
+    from terranav_jax.report.results import _ms, spread
+
+    assert _ms(spread([0.5, 0.7, 0.9]), 2) == "0.70 ± 0.20"
+    assert _ms(spread([0.437, None, None]), 3, "not converged") == "0.437 (1 of 3 seeds; 2 not converged)"
+    assert _ms(spread([0.4, None, 0.6]), 1, "not converged") == "0.5 ± 0.1 (2 of 3 seeds; 1 not converged)"
+    assert _ms(spread([None, None]), 1, "not converged") == "not converged"
+    assert _ms(spread([1.0, None]), 1) == "1.0 (1 of 2 seeds; 1 without a value)"

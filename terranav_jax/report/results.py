@@ -111,10 +111,14 @@ def collect_results(plan: Plan) -> list[dict]:
 
 
 def _ms(d: dict | None, digits: int, missing: str = "—") -> str:
+    """mean ± std of the seeds that have a value; where some seeds have none (a training curve
+    without a plateau), how many of them the cell stands for and what the others read."""
     if not d or d.get("mean") is None:
         return missing
-    n = sum(v is not None for v in d["per_seed"])
-    return f"{d['mean']:.{digits}f} ± {d['std']:.{digits}f}" if n > 1 else f"{d['mean']:.{digits}f}"
+    n, total = sum(v is not None for v in d["per_seed"]), len(d["per_seed"])
+    cell = f"{d['mean']:.{digits}f} ± {d['std']:.{digits}f}" if n > 1 else f"{d['mean']:.{digits}f}"
+    others = missing if missing != "—" else "without a value"
+    return cell if n == total else f"{cell} ({n} of {total} seeds; {total - n} {others})"
 
 
 def _who(e: dict) -> str:
