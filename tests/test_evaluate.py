@@ -197,12 +197,14 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
     assert not (tmp_path / "m2").exists()
 
 
-def test_the_shipped_model_loads_as_the_curricula_final_network():
-    """models/curriculum-cpu (train.export of a `make train` run's stage 4): the full cpu-preset
-    network, its parameters in the shapes that network declares, about a megabyte."""
+@pytest.mark.parametrize("name", ["curriculum-cpu", "nonseparated-s2-cpu"])
+def test_the_shipped_models_load_as_the_full_network(name):
+    """models/curriculum-cpu (train.export of a `make train` run's stage 4) and
+    models/nonseparated-s2-cpu (Table IV's non-separated row, seed 2): the full cpu-preset
+    network, its parameters in the shapes that network declares, about a megabyte each."""
     from terranav_jax.nets import NetConfig, param_shapes
 
-    model = Path(__file__).resolve().parents[1] / "models" / "curriculum-cpu"
+    model = Path(__file__).resolve().parents[1] / "models" / name
     pol = E.checkpoint_policy(model)
     assert pol.stage == "stage4_full" and pol.variant == "pose_image_point"
     chex.assert_trees_all_equal_shapes(pol.params, param_shapes(NetConfig(**pol.net)))
