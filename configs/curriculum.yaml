@@ -29,7 +29,8 @@
 # the best. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
 # default: too few successes left possible to pass the screen or to reach the best), which keeps
 # the same parameters. Restarts: K runs from the same start with their own training keys; the
-# best on validation is kept.
+# best on validation is kept. They train two at a time (selection.concurrent_restarts, in threads:
+# a 32-env stage keeps about one of two CPU cores busy), with the results of one after another.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)

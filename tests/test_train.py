@@ -472,14 +472,19 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
 def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     """restarts: K runs with their own keys in <stage>/restart_<r>/, all on the same validation
     and test episodes; the best on validation is copied up as the stage's result. Restart 0
-    is the single run."""
+    is the single run. Side by side (the default, two threads) they give what one after the
+    other gives."""
     from terranav_jax.train.run import run_restarts
 
     _, trainer = tiny
     settings = dict(iterations=2 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True)
     cfg = tiny_config(tmp_path, restarts=2, **settings)
+    assert cfg.stages[0].selection.concurrent_restarts == 2
     run_dir = tmp_path / "run"
     result = run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    seq_dir = tmp_path / "one_after_another"
+    sequential = run_restarts(seq_dir, tiny_config(tmp_path, restarts=2, concurrent_restarts=1, **settings), 0,
+                              StopFlag(), progress=False, trainer=trainer)
     run_stage(tmp_path / "single", tiny_config(tmp_path, **settings), 0, StopFlag(), progress=False, trainer=trainer)
     single = json.loads((tmp_path / "single" / "a" / "done.json").read_text())
     subs = [json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text()) for r in range(2)]
@@ -498,7 +503,22 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert result["restart"] == best
     assert [r["selected"] for r in result["restarts"]] == [s["selected"] for s in subs]
     assert result["eval"] == subs[best]["eval"]
-    np.testing.assert_allclose(result["wall_s"], subs[0]["wall_s"] + subs[1]["wall_s"])
+    # side by side = one after another, but for the clock: the same logs, choices, parameters
+    for r in range(2):
+        assert csv_rows(seq_dir / "a" / f"restart_{r}" / "iterations.csv") == logs[r]
+        assert csv_rows(seq_dir / "a" / f"restart_{r}" / "evals.csv") == \
+            csv_rows(run_dir / "a" / f"restart_{r}" / "evals.csv")
+        assert leaves_equal(ckpt_lib.load_params(seq_dir / "a" / f"restart_{r}"),
+                            ckpt_lib.load_params(run_dir / "a" / f"restart_{r}"))
+    clockless = lambda res: {k: v for k, v in res.items() if "wall" not in k and k not in ("restarts", "train_s",  # noqa: E731
+                             "eval_s", "env_steps_per_s", "steady_env_steps_per_s", "concurrent_restarts", "started_after_s")}
+    assert clockless(sequential) == clockless(result)
+    assert [(r["selected"], r["test_success_rate"]) for r in sequential["restarts"]] == \
+        [(r["selected"], r["test_success_rate"]) for r in result["restarts"]]
+    seq_subs = [json.loads((seq_dir / "a" / f"restart_{r}" / "done.json").read_text()) for r in range(2)]
+    np.testing.assert_allclose(sequential["wall_s"], seq_subs[0]["wall_s"] + seq_subs[1]["wall_s"])
+    # side by side the stage's wall is the elapsed time: at least the longer restart's, below their sum
+    assert max(s["wall_s"] for s in subs) <= result["wall_s"] < subs[0]["wall_s"] + subs[1]["wall_s"]
     assert result["env_steps_all_restarts"] == 2 * result["env_steps"]
     # <stage>/ holds the kept restart's parameters and logs, and its done.json the summary
     assert leaves_equal(ckpt_lib.load_params(run_dir / "a"), ckpt_lib.load_params(run_dir / "a" / f"restart_{best}"))
@@ -517,6 +537,58 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert json.loads(json.dumps(run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer))) \
         == json.loads((run_dir / "a" / "done.json").read_text()) == json.loads(json.dumps(result))
     assert stamps == [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
+
+
+def test_side_by_side_restarts_start_in_turn_and_an_error_stops_the_others():
+    """_side_by_side: a restart begins once the one before it has run its first chunk (so the
+    shared training program compiles once); no more than `width` train at once; an error in
+    one sets the stop flag (the others save and return) and is raised when all have ended."""
+    import threading
+    import time
+
+    from terranav_jax.train.run import _side_by_side
+
+    log, lock, running = [], threading.Lock(), [0, 0]  # now, most at once
+
+    def one(r, first_chunk_done, line):
+        with lock:
+            log.append(("start", r, line))
+            running[0] += 1
+            running[1] = max(running)
+        time.sleep(0.05)
+        with lock:
+            log.append(("first chunk", r))
+        first_chunk_done()
+        time.sleep(0.1)
+        with lock:
+            running[0] -= 1
+        return {"restart": r}
+
+    stop = StopFlag()
+    assert _side_by_side([0, 1, 2], 2, one, stop) == {r: {"restart": r} for r in range(3)}
+    starts = [i for i, e in enumerate(log) if e[0] == "start"]
+    chunks = {e[1]: i for i, e in enumerate(log) if e[0] == "first chunk"}
+    assert [log[i][1] for i in starts] == [0, 1, 2]
+    assert starts[1] > chunks[0] and starts[2] > chunks[1]  # each after the one before it compiled
+    assert running[1] == 2 and {log[i][2] for i in starts} <= {0, 1} and not stop.requested
+
+    seen = {}
+
+    def failing(r, first_chunk_done, line):
+        first_chunk_done()
+        if r == 1:
+            raise RuntimeError("restart 1 broke")
+        for _ in range(200):  # a restart polls the flag between chunks
+            if stop.requested:
+                break
+            time.sleep(0.01)
+        seen[r] = stop.requested
+        return {"restart": r, "interrupted": True}
+
+    stop = StopFlag()
+    with pytest.raises(RuntimeError, match="restart 1 broke"):
+        _side_by_side([0, 1], 2, failing, stop)
+    assert seen == {0: True}
 
 
 def test_each_restart_starts_from_its_own_listed_source(tiny, tmp_path):

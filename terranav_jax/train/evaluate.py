@@ -11,6 +11,8 @@ share one program, and new parameters never retrace.
 
 from __future__ import annotations
 
+import threading
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -53,6 +55,7 @@ class Evaluator:
         self.compiled = None
         self._thread = None
         self._error = None
+        self._lock = threading.Lock()
 
     def _args(self, params, key, num_episodes: int, need: int = 0):
         if not 1 <= num_episodes <= self.capacity:
@@ -64,9 +67,13 @@ class Evaluator:
                 jnp.asarray(False), jnp.int32(need))
 
     def compile_async(self, params_like, key_like) -> None:
-        """Compile for these shapes in a background thread (e.g. while training runs)."""
-        import threading
+        """Compile for these shapes in a background thread (e.g. while training runs); nothing
+        to do when it is compiled or compiling (restarts side by side share one evaluator)."""
+        with self._lock:
+            if self.compiled is None and not self.compiling():
+                self._start_compile(params_like, key_like)
 
+    def _start_compile(self, params_like, key_like) -> None:
         abstract = lambda t: jax.tree.map(lambda x: jax.ShapeDtypeStruct(jnp.shape(x), x.dtype), t)  # noqa: E731
         args = abstract(self._args(params_like, key_like, self.capacity))
 
@@ -85,9 +92,9 @@ class Evaluator:
     def wait(self) -> None:
         """Until the background compile (if any) is done. A process must not exit while XLA
         compiles in another thread: the interpreter's shutdown aborts it with a C++ error."""
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        thread = self._thread  # read once: another thread may be waiting too
+        if thread is not None:
+            thread.join()
 
     def __call__(self, params, key, num_episodes: int | None = None, need: int = 0) -> dict:
         num = self.capacity if num_episodes is None else int(num_episodes)

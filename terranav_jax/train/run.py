@@ -23,7 +23,9 @@ from __future__ import annotations
 import shutil
 import signal
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -129,9 +131,14 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
 
 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
-              trainer: Trainer | None = None, restart: int | None = None) -> dict:
+              trainer: Trainer | None = None, restart: int | None = None,
+              on_first_chunk: Callable[[], None] | None = None, bar_position: int = 0,
+              started_after_s: float | None = None) -> dict:
     """Trains, selects and evaluates one stage (or, with `restart`, one of its restarts, in
-    its own directory with its own training key and its own `load` sources; see run_restarts)."""
+    its own directory with its own training key and its own `load` sources; see run_restarts).
+    `on_first_chunk` is called once this call's first training chunk has run (or when there is
+    none to run); `bar_position` is the progress bar's line; `started_after_s` (restarts side by
+    side: how long after the first this one began) is recorded in its result."""
     stage = cfg.stages[index].for_restart(restart or 0)
     stage_dir = stage_directory(run_dir, stage, restart)
     stage_dir.mkdir(parents=True, exist_ok=True)
@@ -176,7 +183,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         from tqdm import tqdm
 
         bar = tqdm(total=total_env_steps, initial=iteration * n_envs, unit="env-step", unit_scale=True,
-                   desc=f"[{index + 1}/{len(cfg.stages)}] {label}", dynamic_ncols=True, mininterval=1.0)
+                   desc=f"[{index + 1}/{len(cfg.stages)}] {label}", dynamic_ncols=True, mininterval=1.0,
+                   position=bar_position)
     interrupted = False
     try:
         while iteration < col.iterations:
@@ -185,6 +193,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             metrics = jax.device_get(metrics)
             grad_steps = int(state.grad_steps)
             dt = time.time() - t0
+            if on_first_chunk is not None and trained_s == 0:
+                on_first_chunk()
             if trained_s > 0:
                 steady["s"] += dt
                 steady["steps"] += col.chunk_iterations * n_envs
@@ -245,6 +255,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     finally:
         if bar is not None:
             bar.close()
+        if on_first_chunk is not None:  # no chunk ran (or one failed): release whoever waits
+            on_first_chunk()
     if interrupted:
         logger.close()
         print(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}",
@@ -273,6 +285,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     result = {
         "stage": stage.name,
         **({} if restart is None else {"restart": restart}),
+        **({} if started_after_s is None else {"started_after_s": started_after_s}),
         "scenario": stage.task.scenario,
         "modalities": list(stage.task.modalities),
         "iterations": iteration,
@@ -313,23 +326,34 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     whose kept parameters scored best on validation (select_best's order: success rate, then
     mean return; the lower index on a tie) becomes the stage's result: its files are copied
     up into <stage>/, which later stages load, and <stage>/done.json (written last) lists
-    every restart. Its wall_s and env_steps count all K runs. Each restart resumes on its
-    own, and a finished one is not rerun."""
+    every restart. Each restart resumes on its own, and a finished one is not rerun.
+
+    `selection.concurrent_restarts` of them train side by side (`_side_by_side`): a 32-env
+    stage keeps about one core of a CPU busy, so two restarts take about the wall of one. The
+    results are those of one after another. The stage's wall_s is the elapsed time (restarts
+    side by side; for a resumed stage, from the restarts' own clocks) and env_steps_all_restarts
+    counts all K runs."""
     stage = cfg.stages[index]
     trainer = trainer or make_trainer(stage, net_config(cfg, stage))  # one compile for every restart
-    results = []
-    for r in range(stage.selection.restarts):
-        done = stage_directory(run_dir, stage, r) / "done.json"
-        if done.exists():
-            results.append(files.read_json(done))
-            continue
-        result = run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r)
+    done = [stage_directory(run_dir, stage, r) / "done.json" for r in range(stage.selection.restarts)]
+    pending = [r for r in range(stage.selection.restarts) if not done[r].exists()]
+    width = min(stage.selection.concurrent_restarts, len(pending))
+    t_call = time.time()
+
+    def one(r, first_chunk_done=None, line=0):
+        return run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r, on_first_chunk=first_chunk_done,
+                         bar_position=line, started_after_s=time.time() - t_call if width > 1 else None)
+
+    outcomes = _side_by_side(pending, width, one, stop) if width > 1 else {}
+    for r in pending:
+        result = (outcomes.get(r, {"stage": stage.name, "interrupted": True, "restart": r}) if width > 1 else
+                  one(r))
         if result.get("interrupted"):
             return result
         print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
-        results.append(files.read_json(done))  # as a resumed run reads it (NaN -> null)
-        if stop.requested:
+        if stop.requested and width == 1 and r != pending[-1]:
             return {"stage": stage.name, "interrupted": True, "restart": r}
+    results = [files.read_json(d) for d in done]  # as a resumed run reads them (NaN -> null)
     best = best_restart(results)
     stage_dir = stage_directory(run_dir, stage)
     for item in stage_directory(run_dir, stage, best).iterdir():
@@ -342,11 +366,15 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
             shutil.copy2(item, target)
     out = dict(results[best])
     out.pop("restart")
+    out.pop("started_after_s", None)
+    side_by_side = stage.selection.concurrent_restarts > 1
     out.update({
         "restart": best,
         "restarts": [{"restart": r, "selected": res["selected"], "test_success_rate": res["eval"]["success_rate"],
                       "wall_s": res["wall_s"]} for r, res in enumerate(results)],
-        "wall_s": sum(res["wall_s"] for res in results),
+        "concurrent_restarts": stage.selection.concurrent_restarts,
+        "wall_s": (max(res.get("started_after_s", 0.0) + res["wall_s"] for res in results) if side_by_side else
+                   sum(res["wall_s"] for res in results)),
         "train_s": sum(res["train_s"] for res in results),
         "env_steps_all_restarts": sum(res["env_steps"] for res in results),
     })
@@ -354,6 +382,44 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
           + ", ".join(f"{res['selected']['success_rate']:.2f}" for res in results) + ")", file=sys.stderr, flush=True)
     files.write_json(stage_dir / "done.json", out)
     return out
+
+
+def _side_by_side(restarts: list[int], width: int, one: Callable, stop: StopFlag) -> dict:
+    """{r: one(r, first_chunk_done, line)} with `width` restarts training at once, each in a
+    thread. A restart starts once the one before it has run its first chunk, so the training
+    program they share is traced and compiled once. An error in one stops the others (they
+    save, as on Ctrl-C) and is raised when all have ended."""
+    slots = threading.Semaphore(width)
+    outcomes, errors, threads = {}, {}, []
+    previous_ready = threading.Event()
+    previous_ready.set()
+    for n, r in enumerate(restarts):
+        slots.acquire()
+        previous_ready.wait()
+        if errors or stop.requested:
+            slots.release()
+            break
+        ready = threading.Event()
+
+        def work(r=r, ready=ready, line=n % width):
+            try:
+                outcomes[r] = one(r, ready.set, line)
+            except BaseException as e:  # noqa: BLE001 - raised below, once every restart has stopped
+                errors[r] = e
+                stop.requested = True
+            finally:
+                ready.set()
+                slots.release()
+
+        thread = threading.Thread(target=work, name=f"restart-{r}")
+        thread.start()
+        threads.append(thread)
+        previous_ready = ready
+    for thread in threads:
+        thread.join()
+    if errors:
+        raise errors[min(errors)]
+    return outcomes  # without the restarts that never started (stopped first)
 
 
 # ---------------------------------------------------------------- the whole run

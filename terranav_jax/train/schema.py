@@ -198,7 +198,9 @@ class SelectionConfig:
     successes left possible than needed, `selection.fewest_successes`); the parameters kept are
     the same as with every episode run, and such a row of evals.csv counts the episodes that
     finished. Restarts (our addition): the stage trains this many times from the same start with other
-    training keys and keeps the restart best on the shared validation (run.run_restarts)."""
+    training keys and keeps the restart best on the shared validation (run.run_restarts);
+    `concurrent_restarts` of them run side by side in threads of one process (the same results
+    as one after another: each restart depends only on its own key and start)."""
 
     eval_episodes: int = 100  # at the end of the stage; 0 = none
     eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
@@ -207,6 +209,7 @@ class SelectionConfig:
     screen_margin: float = 0.15
     stop_decided: bool = True  # screens and validations stop once their outcome is decided
     restarts: int = 1
+    concurrent_restarts: int = 2  # restarts training at once (a 32-env stage keeps about one core busy)
     success_bar: float = 0.0  # the bar for this stage, reported against the test evaluation
 
     def check(self, p: str) -> None:
@@ -225,6 +228,8 @@ class SelectionConfig:
         _within(f"{p}.screen_margin", self.screen_margin, 0.0, 1.0)
         if self.restarts < 1:
             raise ConfigError(f"{p}.restarts: must be >= 1, got {self.restarts}")
+        if self.concurrent_restarts < 1:
+            raise ConfigError(f"{p}.concurrent_restarts: must be >= 1, got {self.concurrent_restarts}")
         if self.restarts > 1 and not self.select_best:
             raise ConfigError(f"{p}.restarts: {self.restarts} restarts need select_best: true (and eval_every > 0) "
                               "to choose between them")
