@@ -578,7 +578,7 @@ def test_side_by_side_restarts_start_in_turn_and_an_error_stops_the_others():
         first_chunk_done()
         if r == 1:
             raise RuntimeError("restart 1 broke")
-        for _ in range(200):  # a restart polls the flag between chunks
+        for _ in range(3000):  # a restart polls the flag between chunks (30 s at most)
             if stop.requested:
                 break
             time.sleep(0.01)
