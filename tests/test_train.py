@@ -750,6 +750,8 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["r_overturn=50"])
     with pytest.raises(ConfigError, match=r"restarts: must be >= 1"):
         load_config(STAGE1, ["restarts=0"])
+    with pytest.raises(ConfigError, match=r"concurrent_restarts: must be >= 1, got 0"):
+        load_config(STAGE1, ["concurrent_restarts=0"])
     with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
         load_config(STAGE1, ["restarts=2", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: .*need select_best"):
