@@ -49,13 +49,23 @@ TRAIN_STAGES = {"pose": "stage1_pose.yaml", "full": "stage4_full.yaml"}
 
 
 def sensor_config(mode: str, preset: str = "paper"):
-    """The env's sensing for a mode: none, depth only, points only, or depth + points."""
+    """The env's sensing for a mode (none, depth only, points only, or depth + points) as a
+    training stage of that network preset senses it: the depth camera at the preset's image
+    size and the preset's point count (`train.resolve`, as `train` builds its env), so the
+    cpu preset's rows time the 50 x 50 camera and 64 points that the curriculum trains with."""
     if mode == "physics":
         return None
-    from terranav_jax.env.sensors import SensorConfig
+    from terranav_jax.nets.config import get_preset
+    from terranav_jax.train.resolve import sensor_config as training_sensors
 
-    modalities = {"depth": ("depth",), "points": ("points",), "full": ("depth", "points")}[mode]
-    return SensorConfig.make(modalities, preset=preset)
+    net = get_preset(preset)
+    modalities = {"depth": ("image",), "points": ("point",), "full": ("image", "point")}[mode]
+    overrides = {"preset": preset}
+    if "image" in modalities:
+        overrides["depth"] = {"height": int(net.image_size[0]), "width": int(net.image_size[1])}
+    if "point" in modalities:
+        overrides["points"] = {"n_points": int(net.num_points)}
+    return training_sensors(modalities, overrides)
 
 
 def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper", wheel_contact: str = "mjx"):
@@ -333,7 +343,7 @@ def main(argv=None) -> int:
     ap.add_argument("--sizes", default="1,16,64,256,1024", help="env batch sizes N ('' for none)")
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--steps", type=int, default=20)
-    ap.add_argument("--preset", default="paper", help="sensor resolution preset (paper: 100x100, 1024 points)")
+    ap.add_argument("--preset", default="paper", help="network preset whose sensors the env renders (paper: 100x100 depth, 1024 points; cpu: 50x50, 64)")
     ap.add_argument("--devices", default="auto", help="'auto' (every device where N divides) or a count")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None, help="also write the markdown tables here")

@@ -5,6 +5,7 @@ and the JSON / markdown it writes."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,3 +79,18 @@ def test_peak_memory_helpers():
         assert bench.peak_rss_mib() > 0
     dev = bench.device_peak_mib()
     assert dev is None or dev >= 0
+
+
+def test_the_env_rows_sense_as_training_does():
+    """`--preset cpu` times the env that the curriculum's stage 4 trains in (50 x 50 depth, 64
+    points, d_obs from the depth image), `--preset paper` Table I's sensors."""
+    from terranav_jax.train.config import load_config
+    from terranav_jax.train.dqn import stage_env_config
+
+    stage4 = load_config(Path(__file__).resolve().parents[1] / "configs" / "stage4_full.yaml", check_sources=False).stages[0]
+    assert bench.sensor_config("full", "cpu") == stage_env_config(stage4).sensors
+    cpu, paper = bench.sensor_config("full", "cpu"), bench.sensor_config("full", "paper")
+    assert (cpu.depth.height, cpu.depth.width, cpu.points.n_points) == (50, 50, 64)
+    assert (paper.depth.height, paper.depth.width, paper.points.n_points) == (100, 100, 1024)
+    assert bench.sensor_config("depth", "cpu").points is None and bench.sensor_config("points", "cpu").depth is None
+    assert bench.sensor_config("physics", "cpu") is None
