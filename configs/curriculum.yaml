@@ -31,6 +31,7 @@
 # the same parameters. Restarts: K runs from the same start with their own training keys; the
 # best on validation is kept. They train two at a time (selection.concurrent_restarts, in threads:
 # a 32-env stage keeps about one of two CPU cores busy), with the results of one after another.
+# Stages 2 and 3 load only stage 1, so they train side by side too (concurrent_stages, default 2).
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)

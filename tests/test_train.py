@@ -539,29 +539,59 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert stamps == [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
 
 
+class Concurrency:
+    """What fake workers in threads log: ("start", ...), other events, ("end", ...), and the
+    most of them running at once."""
+
+    def __init__(self):
+        import threading
+
+        self.log, self.lock, self.now, self.most = [], threading.Lock(), 0, 0
+
+    def start(self, *what):
+        with self.lock:
+            self.log.append(("start", *what))
+            self.now += 1
+            self.most = max(self.most, self.now)
+
+    def event(self, *what):
+        with self.lock:
+            self.log.append(what)
+
+    def end(self, *what):
+        with self.lock:
+            self.now -= 1
+            self.log.append(("end", *what))
+
+
+def polls_the_stop_flag(stop, seconds: float = 30.0) -> bool:
+    """As a stage (or restart) does between chunks: waits for the stop flag, `seconds` at most."""
+    import time
+
+    end = time.time() + seconds
+    while not stop.requested and time.time() < end:
+        time.sleep(0.01)
+    return stop.requested
+
+
 def test_side_by_side_restarts_start_in_turn_and_an_error_stops_the_others():
     """_side_by_side: a restart begins once the one before it has run its first chunk (so the
     shared training program compiles once); no more than `width` train at once; an error in
     one sets the stop flag (the others save and return) and is raised when all have ended."""
-    import threading
     import time
 
     from terranav_jax.train.run import _side_by_side
 
-    log, lock, running = [], threading.Lock(), [0, 0]  # now, most at once
+    threads = Concurrency()
+    log = threads.log
 
     def one(r, first_chunk_done, line):
-        with lock:
-            log.append(("start", r, line))
-            running[0] += 1
-            running[1] = max(running)
+        threads.start(r, line)
         time.sleep(0.05)
-        with lock:
-            log.append(("first chunk", r))
+        threads.event("first chunk", r)
         first_chunk_done()
         time.sleep(0.1)
-        with lock:
-            running[0] -= 1
+        threads.end(r)
         return {"restart": r}
 
     stop = StopFlag()
@@ -570,7 +600,7 @@ def test_side_by_side_restarts_start_in_turn_and_an_error_stops_the_others():
     chunks = {e[1]: i for i, e in enumerate(log) if e[0] == "first chunk"}
     assert [log[i][1] for i in starts] == [0, 1, 2]
     assert starts[1] > chunks[0] and starts[2] > chunks[1]  # each after the one before it compiled
-    assert running[1] == 2 and {log[i][2] for i in starts} <= {0, 1} and not stop.requested
+    assert threads.most == 2 and {log[i][2] for i in starts} <= {0, 1} and not stop.requested
 
     seen = {}
 
@@ -578,17 +608,124 @@ def test_side_by_side_restarts_start_in_turn_and_an_error_stops_the_others():
         first_chunk_done()
         if r == 1:
             raise RuntimeError("restart 1 broke")
-        for _ in range(3000):  # a restart polls the flag between chunks (30 s at most)
-            if stop.requested:
-                break
-            time.sleep(0.01)
-        seen[r] = stop.requested
+        seen[r] = polls_the_stop_flag(stop)
         return {"restart": r, "interrupted": True}
 
     stop = StopFlag()
     with pytest.raises(RuntimeError, match="restart 1 broke"):
         _side_by_side([0, 1], 2, failing, stop)
     assert seen == {0: True}
+
+
+def test_stages_that_do_not_load_from_one_another_train_side_by_side(tiny, frozen_pose, tmp_path, monkeypatch):
+    """concurrent_stages: a stage starts once the stages it loads from are done; stages that do
+    not load from one another (b and c both load a) train at once, with what one after another
+    gives: the same logs, evaluations and parameters. The run's wall is scheduled from the
+    stages' own: a + max(b, c) side by side, the sum one after another."""
+    import threading
+    import time
+
+    from terranav_jax.train import run as run_lib
+
+    _, trainer = tiny
+    _, trainer_b = frozen_pose  # b and c: pose loaded from a and frozen, as in frozen_pose's stage b
+    monkeypatch.setattr(run_lib, "make_trainer", lambda stage, net_cfg: trainer_b if stage.transfer.freeze else trainer)
+    spans, lock, real = {}, threading.Lock(), run_lib.run_stage
+
+    def timed(run_dir, cfg, index, *args, **kwargs):
+        t0 = time.time()
+        out = real(run_dir, cfg, index, *args, **kwargs)
+        with lock:
+            spans[(run_dir.parent.name, cfg.stages[index].name)] = (t0, time.time())
+        return out
+
+    monkeypatch.setattr(run_lib, "run_stage", timed)
+    stages = [{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"]},
+              {"name": "c", "load": {"pose": "a"}, "freeze": ["pose"]}]
+    out = {}
+    for width in (2, 1):
+        cfg = dataclasses.replace(tiny_config(tmp_path / f"w{width}", stages=stages, eval_every=CHUNK,
+                                              eval_episodes=3, select_best=True), concurrent_stages=width)
+        out[width] = run_lib.run(cfg, tmp_path / f"w{width}" / "run", progress=False)
+    assert run_lib.stage_dependencies(cfg) == {"a": (), "b": ("a",), "c": ("a",)}
+    (a2, b2, c2), (a1, b1, c1) = ([spans[(f"w{w}", n)] for n in "abc"] for w in (2, 1))
+    assert a2[1] <= min(b2[0], c2[0]) and b2[0] < c2[1] and c2[0] < b2[1]  # b and c overlapped, after a
+    assert a1[1] <= b1[0] and b1[1] <= c1[0]  # one after another
+
+    def csv_rows(path):  # without the wall clock
+        with path.open() as f:
+            return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
+
+    for name in "abc":
+        one, two = (tmp_path / f"w{w}" / "run" / name for w in (1, 2))
+        for log in ("iterations.csv", "evals.csv", "episodes.csv"):
+            assert csv_rows(one / log) == csv_rows(two / log), (name, log)
+        assert leaves_equal(ckpt_lib.load_params(one), ckpt_lib.load_params(two)), name
+        assert out[1]["stages"][name]["eval"] == out[2]["stages"][name]["eval"]
+    assert list(out[2]["stages"]) == ["a", "b", "c"]  # the summary in config order
+    walls = {w: [out[w]["stages"][n]["wall_s"] for n in "abc"] for w in (1, 2)}
+    np.testing.assert_allclose(out[1]["total_wall_s"], sum(walls[1]))
+    np.testing.assert_allclose(out[2]["total_wall_s"], walls[2][0] + max(walls[2][1:]))
+    assert out[2]["total_wall_s"] <= out[2]["elapsed_s"] + 1e-6
+    summary = json.loads((tmp_path / "w2" / "run" / "summary.json").read_text())
+    assert summary["total_wall_s"] == out[2]["total_wall_s"] and summary["concurrent_stages"] == 2
+
+
+def test_the_stage_schedule_keeps_its_width_and_an_error_stops_the_others(tmp_path):
+    """_schedule: in config order among the ready stages, at most `width` at once, each on a free
+    line; after an error (or a stop) nothing new starts, the running ones see the stop flag,
+    and the error is raised once they have ended. scheduled_wall replays the same order."""
+    import time
+
+    from terranav_jax.train.run import _schedule
+
+    deps = {"a": (), "b": ("a",), "c": ("a",), "d": ("a",), "e": ("b", "c")}
+    threads = Concurrency()
+    log = threads.log
+
+    def one(name, line):
+        threads.start(name, line)
+        time.sleep(0.05)
+        threads.end(name)
+        return {"stage": name}
+
+    ended = []
+    finished, interrupted = _schedule(list("abcde"), deps, set(), 2, one, StopFlag(), lambda n, r: ended.append(n))
+    assert interrupted is None and set(finished) == set("abcde") and threads.most == 2
+    starts = [e[1] for e in log if e[0] == "start"]
+    assert starts[:3] == ["a", "b", "c"] and set(starts[3:]) == {"d", "e"}
+    pos = lambda kind, n: next(i for i, e in enumerate(log) if e[:2] == (kind, n))  # noqa: E731
+    assert pos("end", "a") < pos("start", "b") and max(pos("end", "b"), pos("end", "c")) < pos("start", "e")
+    assert all(e[2] in (0, 1) for e in log if e[0] == "start") and sorted(ended) == list("abcde")
+    # done stages count as finished dependencies
+    log.clear()
+    finished, _ = _schedule(["e"], deps, {"a", "b", "c"}, 2, one, StopFlag(), lambda n, r: None)
+    assert list(finished) == ["e"]
+
+    seen = {}
+
+    def failing(name, line):
+        if name == "b":
+            time.sleep(0.02)
+            raise RuntimeError("stage b broke")
+        if name == "a":
+            return {"stage": "a"}
+        seen[name] = polls_the_stop_flag(stop)
+        return {"stage": name, "interrupted": True}
+
+    stop = StopFlag()
+    with pytest.raises(RuntimeError, match="stage b broke"):
+        _schedule(list("abcde"), deps, set(), 2, failing, stop, lambda n, r: None)
+    assert seen == {"c": True}  # c ran beside b and stopped; d and e never started
+
+    from terranav_jax.train.run import scheduled_wall
+
+    cfg = tiny_config(tmp_path, stages=[{"name": "a"}] + [{"name": n, "load": {"pose": "a"}, "freeze": ["pose"]}
+                                                          for n in "bcd"])
+    walls = {"a": {"wall_s": 1.0}, "b": {"wall_s": 5.0}, "c": {"wall_s": 2.0}, "d": {"wall_s": 2.0}}
+    assert scheduled_wall(dataclasses.replace(cfg, concurrent_stages=1), walls) == 10.0
+    assert scheduled_wall(dataclasses.replace(cfg, concurrent_stages=2), walls) == 6.0  # a; b | c, d after c
+    assert scheduled_wall(dataclasses.replace(cfg, concurrent_stages=3), walls) == 6.0
 
 
 def test_each_restart_starts_from_its_own_listed_source(tiny, tmp_path):
@@ -752,6 +889,8 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["restarts=0"])
     with pytest.raises(ConfigError, match=r"concurrent_restarts: must be >= 1, got 0"):
         load_config(STAGE1, ["concurrent_restarts=0"])
+    with pytest.raises(ConfigError, match=r"^concurrent_stages: must be >= 1, got 0$"):
+        load_config(STAGE1, ["concurrent_stages=0"])
     with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
         load_config(STAGE1, ["restarts=2", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: .*need select_best"):

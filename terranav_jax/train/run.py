@@ -1,4 +1,5 @@
-"""The host side of training: stages in order, logs, evaluation, checkpoints, resume, Ctrl-C.
+"""The host side of training: stages (each once those it loads from are done, independent ones
+side by side), logs, evaluation, checkpoints, resume, Ctrl-C.
 
 Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link to it):
 
@@ -20,6 +21,7 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
 
 from __future__ import annotations
 
+import queue
 import shutil
 import signal
 import sys
@@ -318,7 +320,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
 
 
 def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
-                 trainer: Trainer | None = None) -> dict:
+                 trainer: Trainer | None = None, bar_offset: int = 0) -> dict:
     """A stage with `restarts` = K > 1: K independent runs from the same start (the same
     loaded modules, or restart r's own where `load` lists one source per restart), each with
     its own training key (`restart_key`), in
@@ -332,7 +334,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     stage keeps about one core of a CPU busy, so two restarts take about the wall of one. The
     results are those of one after another. The stage's wall_s is the elapsed time (restarts
     side by side; for a resumed stage, from the restarts' own clocks) and env_steps_all_restarts
-    counts all K runs."""
+    counts all K runs. `bar_offset`: the first line of its progress bars."""
     stage = cfg.stages[index]
     trainer = trainer or make_trainer(stage, net_config(cfg, stage))  # one compile for every restart
     done = [stage_directory(run_dir, stage, r) / "done.json" for r in range(stage.selection.restarts)]
@@ -342,7 +344,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
 
     def one(r, first_chunk_done=None, line=0):
         return run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r, on_first_chunk=first_chunk_done,
-                         bar_position=line, started_after_s=time.time() - t_call if width > 1 else None)
+                         bar_position=bar_offset + line, started_after_s=time.time() - t_call if width > 1 else None)
 
     outcomes = _side_by_side(pending, width, one, stop) if width > 1 else {}
     for r in pending:
@@ -423,8 +425,93 @@ def _side_by_side(restarts: list[int], width: int, one: Callable, stop: StopFlag
 
 
 # ---------------------------------------------------------------- the whole run
+def stage_dependencies(cfg: RunConfig) -> dict[str, tuple[str, ...]]:
+    """{stage: the stages of this run it loads from} (its `transfer.load` sources that name a
+    stage; the others are folders outside the run). Validation allows only earlier stages."""
+    names = [s.name for s in cfg.stages]
+    deps = {}
+    for stage in cfg.stages:
+        sources = set()
+        for src in stage.transfer.load.values():
+            sources.update(src if isinstance(src, (list, tuple)) else [src])
+        deps[stage.name] = tuple(n for n in names if n in sources)
+    return deps
+
+
+def _schedule(names: list[str], deps: dict, done: set, width: int, one: Callable, stop: StopFlag,
+              on_result: Callable[[str, dict], None]) -> tuple[dict, str | None]:
+    """Runs one(name, line) for every stage of `names` in threads: a stage starts once the stages
+    it loads from are done, the first ready in config order, at most `width` at once (`line`:
+    a free slot, 0 ... width - 1, for its progress bars). `on_result` is called in this thread
+    as each stage ends. Nothing starts after a stop or an error; an error stops the others (they
+    save, as on Ctrl-C) and is raised once every stage has ended. Returns ({name: result} of the
+    finished stages, the first interrupted stage or None)."""
+    done, waiting = set(done), list(names)
+    finished, errors, interrupted = {}, {}, None
+    running: dict[str, int] = {}  # stage -> line
+    ended: queue.Queue = queue.Queue()
+
+    def work(name, line):
+        try:
+            ended.put((name, one(name, line), None))
+        except BaseException as e:  # noqa: BLE001 - raised below, once every stage has stopped
+            stop.requested = True
+            ended.put((name, None, e))
+
+    while True:
+        while waiting and len(running) < width and not (stop.requested or errors):
+            ready = [n for n in waiting if all(d in done for d in deps[n])]
+            if not ready:
+                break
+            name = ready[0]
+            waiting.remove(name)
+            running[name] = min(set(range(width)) - set(running.values()))
+            threading.Thread(target=work, args=(name, running[name]), name=f"stage-{name}").start()
+        if not running:
+            break
+        try:
+            name, result, error = ended.get(timeout=0.5)  # a timeout keeps Ctrl-C responsive
+        except queue.Empty:
+            continue
+        del running[name]
+        if error is not None:
+            errors[name] = error
+        elif result.get("interrupted"):
+            interrupted = interrupted or name
+        else:
+            done.add(name)
+            finished[name] = result
+            on_result(name, result)
+    if errors:
+        raise errors[next(n for n in names if n in errors)]
+    return finished, interrupted
+
+
+def scheduled_wall(cfg: RunConfig, results: dict) -> float:
+    """The run's wall clock with each stage taking the wall it took (`results[name]['wall_s']`)
+    and starting as `run` starts it: once the stages it loads from are done, the first ready in
+    config order, at most `concurrent_stages` at once. One after another it is the sum; a
+    resumed run gets the wall it would have had in one go."""
+    deps, width = stage_dependencies(cfg), cfg.concurrent_stages
+    waiting = [s.name for s in cfg.stages]
+    done, running, now = set(), {}, 0.0  # running: stage -> its end
+    while waiting or running:
+        for name in [n for n in waiting if all(d in done for d in deps[n])]:
+            if len(running) < width:
+                running[name] = now + float(results[name]["wall_s"])
+                waiting.remove(name)
+        if not running:  # a stage that waits for one not in the run (never here: validated)
+            break
+        name = min(running, key=running.get)
+        now = running.pop(name)
+        done.add(name)
+    return now
+
+
 def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> dict:
-    """Runs (or, with an existing run_dir, resumes) every stage in order."""
+    """Runs (or, with an existing run_dir, resumes) every stage: each once the stages it loads
+    from are done, `concurrent_stages` at most side by side (the same results as one after
+    another: a stage's training depends only on its keys and what it loads)."""
     run_dir = Path(run_dir) if run_dir is not None else new_run_dir(cfg)
     print(f"[train] run directory: {run_dir}", file=sys.stderr, flush=True)
     check_stage_paths(run_dir, cfg)
@@ -435,26 +522,40 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
             results = files.read_json(summary_path).get("stages", {})
         except files.RunFileError as e:
             print(f"[train] {e}; rebuilding it from the stages' done.json", file=sys.stderr, flush=True)
+    index = {stage.name: i for i, stage in enumerate(cfg.stages)}
+    width = max(stage.selection.concurrent_restarts for stage in cfg.stages)  # progress-bar lines per slot
+
+    def ordered():
+        return {s.name: results[s.name] for s in cfg.stages if s.name in results}
+
+    def one(name, line):
+        i = index[name]
+        if cfg.stages[i].selection.restarts > 1:
+            return run_restarts(run_dir, cfg, i, stop, progress, bar_offset=line * width)
+        return run_stage(run_dir, cfg, i, stop, progress, bar_position=line * width)
+
+    def on_result(name, result):
+        results[name] = result
+        print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
+        files.write_json(summary_path, {"run_dir": str(run_dir), "stages": ordered()})
+
+    t_call = time.time()
     with training_lock(run_dir), StopFlag() as stop:
-        for i, stage in enumerate(cfg.stages):
-            done = run_dir / stage.name / "done.json"
-            if done.exists():
-                results[stage.name] = files.read_json(done)
-                continue
-            if stage.selection.restarts > 1:
-                result = run_restarts(run_dir, cfg, i, stop, progress)
-            else:
-                result = run_stage(run_dir, cfg, i, stop, progress)
-            if result.get("interrupted"):
-                files.write_json(summary_path, {"run_dir": str(run_dir), "stages": results,
-                                                "interrupted_in": stage.name})
-                return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
-            results[stage.name] = result
-            print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
-            files.write_json(summary_path, {"run_dir": str(run_dir), "stages": results})
-            if stop.requested:
-                return {"run_dir": str(run_dir), "stages": results, "interrupted": True}
-    total = sum(r["wall_s"] for r in results.values())
-    out = {"run_dir": str(run_dir), "stages": results, "total_wall_s": total}
+        done = set()
+        for stage in cfg.stages:
+            if (run_dir / stage.name / "done.json").exists():
+                results[stage.name] = files.read_json(run_dir / stage.name / "done.json")
+                done.add(stage.name)
+        pending = [s.name for s in cfg.stages if s.name not in done]
+        finished, interrupted = _schedule(pending, stage_dependencies(cfg), done, cfg.concurrent_stages, one, stop,
+                                          on_result)
+        if interrupted or len(done) + len(finished) < len(cfg.stages):
+            out = {"run_dir": str(run_dir), "stages": ordered()}
+            if interrupted:
+                out["interrupted_in"] = interrupted
+            files.write_json(summary_path, out)
+            return {**out, "interrupted": True}
+    out = {"run_dir": str(run_dir), "stages": ordered(), "total_wall_s": scheduled_wall(cfg, results),
+           "concurrent_stages": cfg.concurrent_stages, "elapsed_s": time.time() - t_call}
     files.write_json(summary_path, out)
     return out

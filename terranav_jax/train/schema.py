@@ -276,6 +276,9 @@ class RunConfig:
     net_preset: str = "cpu"
     net: dict = dataclasses.field(default_factory=dict)
     tensorboard: bool = True
+    # Stages that do not load from one another train side by side, at most this many at once
+    # (train.run.run; the curriculum's stages 2 and 3 both load only stage 1). 1: in order.
+    concurrent_stages: int = 2
     stages: tuple[StageConfig, ...] = ()
 
 

@@ -81,6 +81,8 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
         raise ConfigError(f"net_preset: unknown preset {cfg.net_preset!r}; choose from ['cpu', 'paper']")
     if not NAME_RE.fullmatch(cfg.name or ""):
         raise ConfigError(f"name: must be letters, digits, '_' or '-' (it names the run's folder), got {cfg.name!r}")
+    if cfg.concurrent_stages < 1:
+        raise ConfigError(f"concurrent_stages: must be >= 1, got {cfg.concurrent_stages}")
     names = [s.name for s in cfg.stages]
     spec = ModelSpec()
     for i, st in enumerate(cfg.stages):
