@@ -121,6 +121,43 @@ def test_truncated_run_files_are_named(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+def test_checkpoints_from_several_threads_at_once_all_complete(tmp_path):
+    """Restarts and stages side by side save, restore and keep their best parameters from
+    threads of one process. Unserialised, orbax's saves wait on each other's signals until a
+    300 s TimeoutError (seen in this suite); every orbax call in train/checkpoint.py holds one
+    lock, so all of them complete, each with its own contents."""
+    import threading
+    from typing import NamedTuple
+
+    class State(NamedTuple):
+        params: dict
+        counter: np.ndarray
+
+    errors = []
+
+    def work(t):
+        try:
+            for i in range(15):
+                ckpt = ckpt_lib.StageCheckpointer(tmp_path / f"stage{t}")
+                state = State({"w": np.full((64,), 100 * t + i, np.float32)}, np.arange(10) + i)
+                ckpt.save(i, state, {"i": i})
+                ckpt_lib.save_tree(tmp_path / f"best{t}-{i}", state.params)
+                assert ckpt_lib.restore_tree(tmp_path / f"best{t}-{i}", state.params)["w"][0] == 100 * t + i
+                assert ckpt_lib.load_params(tmp_path / f"stage{t}")["w"][0] == 100 * t + i
+                back, meta = ckpt.restore(state)
+                assert meta["i"] == i and np.array_equal(back.counter, state.counter)
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(f"thread {t}: {e!r}")
+
+    threads = [threading.Thread(target=work, args=(t,), daemon=True) for t in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=120)
+    assert not any(thread.is_alive() for thread in threads), "checkpoint saves hung"
+    assert errors == []
+
+
 def test_a_run_folder_trains_in_one_process_at_a_time(tmp_path):
     """A second trainer on a folder that another process trains is refused by name, before it
     builds anything; a holder that dies (even by SIGKILL) leaves no stale lock."""

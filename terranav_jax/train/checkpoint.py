@@ -14,11 +14,27 @@ so a checkpoint is either whole or absent). Each checkpoint has three items:
 
 from __future__ import annotations
 
+import functools
+import threading
 from pathlib import Path
 
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+# Orbax is not safe for saves from several threads at once: its save steps synchronise through
+# process-wide signal keys, and two concurrent saves (restarts or stages side by side) can wait
+# on each other's keys until a 300 s TimeoutError. Every orbax call here holds this lock.
+_ORBAX = threading.RLock()
+
+
+def _one_at_a_time(fn):
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with _ORBAX:
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 def _key_name(path) -> str:
@@ -103,6 +119,7 @@ def _first_line(e: Exception) -> str:
 
 
 class StageCheckpointer:
+    @_one_at_a_time
     def __init__(self, stage_dir, max_to_keep: int = 2):
         self.directory = Path(stage_dir).resolve() / "checkpoints"
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True,
@@ -122,14 +139,16 @@ class StageCheckpointer:
             meta=ocp.args.JsonSave(meta),
         )
         try:
-            if int(step) in self.manager.all_steps():  # select_best rewrites a stage's last step
-                self.manager.delete(int(step))
-            self.manager.save(int(step), args=args, force=True)
-            self.manager.wait_until_finished()
+            with _ORBAX:
+                if int(step) in self.manager.all_steps():  # select_best rewrites a stage's last step
+                    self.manager.delete(int(step))
+                self.manager.save(int(step), args=args, force=True)
+                self.manager.wait_until_finished()
         except Exception as e:  # noqa: BLE001 - orbax / tensorstore report a full disk in several types
             raise CheckpointError(f"{self.directory}: cannot write the checkpoint of step {step} ({_first_line(e)}); "
                                   f"the earlier ones are intact: free the space and --resume") from None
 
+    @_one_at_a_time
     def restore(self, like, step: int | None = None, check_meta=None):
         """(state, meta) of `step` (default: the newest readable one), into the structure of
         `like`. A checkpoint that cannot be read is reported and the previous retained one is
@@ -156,10 +175,12 @@ class StageCheckpointer:
                 _warn(f"{self.directory}/{s} is unreadable ({_first_line(e)}); trying an earlier step")
         raise CheckpointError(f"{self.directory}: no readable checkpoint ({'; '.join(errors)})")
 
+    @_one_at_a_time
     def close(self):
         self.manager.close()
 
 
+@_one_at_a_time
 def save_params_only(stage_dir, step: int, params, meta: dict) -> None:
     """A checkpoint of `params` alone (an exported model: `load_params` reads it, a stage's
     `load:` and `evaluate --checkpoint` take it; its `state` item is a marker, so it cannot
@@ -174,12 +195,14 @@ def save_params_only(stage_dir, step: int, params, meta: dict) -> None:
         mngr.wait_until_finished()
 
 
+@_one_at_a_time
 def save_tree(path, tree) -> None:
     """One pytree of arrays as a plain orbax checkpoint at `path` (which must not exist yet)."""
     with ocp.StandardCheckpointer() as saver:
         saver.save(Path(path).resolve(), jax.device_get(tree))
 
 
+@_one_at_a_time
 def restore_tree(path, like):
     """The pytree `save_tree` wrote at `path`, in the structure, shapes and dtypes of `like`."""
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), x.dtype), like)
@@ -187,6 +210,7 @@ def restore_tree(path, like):
         return loader.restore(Path(path).resolve(), abstract)
 
 
+@_one_at_a_time
 def read_meta(stage_dir, step: int) -> dict:
     """The JSON meta item of one checkpoint (a small read: no arrays)."""
     directory = Path(stage_dir).resolve() / "checkpoints"
@@ -195,6 +219,7 @@ def read_meta(stage_dir, step: int) -> dict:
         return mngr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
 
 
+@_one_at_a_time
 def load_params(stage_dir, step: int | None = None) -> dict:
     """The online parameters saved in a stage directory: its newest readable checkpoint by
     default (an unreadable one is reported and the previous retained one used)."""
