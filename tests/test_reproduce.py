@@ -151,14 +151,15 @@ def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, mo
         shutil.move(aside, plan.out)
 
 
-def test_the_plans_archive_is_kept_by_git():
+@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml"])
+def test_the_plans_archive_is_kept_by_git(plan_file):
     """The plan's archive lies under docs/ and no ignore rule of the repository hides it (a `runs/`
     rule would: the archive's folder is named runs)."""
     import subprocess
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    plan = P.load_plan(root / "configs" / "reproduce.yaml", seeds=[0])
+    plan = P.load_plan(root / "configs" / plan_file, seeds=[0])
     probe = (root / plan.archive if not plan.archive.is_absolute() else plan.archive) / "curriculum-s0" / "config.yaml"
     try:
         out = subprocess.run(["git", "-C", str(root), "check-ignore", "--no-index", "-q", str(probe)], capture_output=True)
@@ -167,6 +168,32 @@ def test_the_plans_archive_is_kept_by_git():
     if out.returncode == 128:
         pytest.skip("not a git checkout")
     assert out.returncode == 1, f"{probe} is ignored by git"
+
+
+def test_the_mixture_plan_differs_from_the_plan_only_in_stage_4s_scenes():
+    """configs/reproduce_mixed.yaml: each of its learned rows is configs/reproduce.yaml's row of
+    that name (learner, budget, selection, restarts, sensors, what it loads) with stage 4 trained
+    on train_mixed instead of rugged_obstacle, and nothing else; its tables are VII and IV."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    main, mixed = (P.load_plan(root / "configs" / f, seeds=[0]) for f in ("reproduce.yaml", "reproduce_mixed.yaml"))
+    assert {r.table for row in mixed.rows for r in row.results} == {"VII", "IV"}
+    for row in mixed.rows:
+        assert row.learned == main.row(row.name).learned
+        if not row.learned:
+            continue
+        configs = []
+        for plan in (main, mixed):
+            cfg = to_dict(P.row_config(plan, plan.row(row.name), 0))
+            text = json.dumps(R._comparable(plan, cfg)).replace(str(plan.out), "<out>")
+            configs.append(json.loads(text))
+        ours, theirs = configs
+        four = [i for i, st in enumerate(theirs["stages"]) if st["task"]["scenario"] == "train_mixed"]
+        assert four == [len(theirs["stages"]) - 1], row.name  # the last stage only: stage 4 or the one stage
+        assert ours["stages"][four[0]]["task"]["scenario"] == "rugged_obstacle"
+        theirs["stages"][four[0]]["task"]["scenario"] = "rugged_obstacle"
+        assert theirs == ours, row.name
 
 
 def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):
