@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -39,6 +40,56 @@ def leaves_equal(a, b):
 def restored(trainer, stage_dir):
     like = jax.device_get(trainer.init_state(jax.random.PRNGKey(0)))
     return ckpt_lib.StageCheckpointer(stage_dir).restore(like)[0]
+
+
+# ---------------------------------------------------------------- a second Ctrl-C
+# The command with its training replaced by a stage that sleeps in a thread for five minutes, as a
+# training thread does in the middle of a chunk; "ready" once it sleeps.
+SLEEPING_STAGE = """
+import runpy, sys, time
+import terranav_jax.train.run as r
+
+def stage(name, line):
+    print("ready", flush=True)
+    time.sleep(300)
+    return {}
+
+def run(cfg, resume, progress):
+    with r.StopFlag() as stop:
+        r._schedule(["a"], {"a": []}, set(), 1, stage, stop, lambda name, result: None)
+
+r.run = run
+sys.argv = sys.argv[1:]
+runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
+"""
+
+
+@pytest.mark.parametrize("command", ["train", "reproduce"])
+def test_a_second_ctrl_c_exits_at_once_without_waiting_for_the_training_threads(command, tmp_path):
+    if command == "train":
+        argv = ["terranav_jax.train", "--no-progress", f"out_dir={tmp_path}"]
+        said = "aborted without saving"
+    else:
+        plan = yaml.safe_load((REPO / "configs/reproduce.yaml").read_text())
+        plan.update(out=str(tmp_path / "runs"), report=str(tmp_path / "report"), archive=str(tmp_path / "kept"))
+        (tmp_path / "plan.yaml").write_text(yaml.safe_dump(plan))
+        argv = ["terranav_jax.report.reproduce", "--plan", str(tmp_path / "plan.yaml"), "--rows", "curriculum",
+                "--seeds", "0"]
+        said = "aborted"
+    proc = subprocess.Popen([sys.executable, "-c", SLEEPING_STAGE, *argv], cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        lines = iter(proc.stdout.readline, "")  # up to "ready" (imports may print before it)
+        assert any(line.strip() == "ready" for line in lines), "the command ended before its stage started"
+        proc.send_signal(signal.SIGINT)  # first: stop after the chunk
+        time.sleep(1)  # two signals close together would reach Python's handler as one
+        proc.send_signal(signal.SIGINT)  # second: abort now
+        proc.wait(timeout=60)  # the sleeping stage would hold the process for 300 s
+    finally:
+        proc.kill()
+    err = proc.stderr.read()
+    assert proc.returncode == 130, err
+    assert said in err and "Traceback" not in err, err
 
 
 # ---------------------------------------------------------------- a diverged loss

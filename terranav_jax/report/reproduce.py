@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from terranav_jax.exits import exit_now
 from terranav_jax.report.plan import (Plan, PlanError, Row, evaluated_stage, evaluation_path, load_plan, row_config,
                                       run_state)
 
@@ -189,9 +190,9 @@ def main(argv=None) -> int:
             raise
         print(f"reproduce: stopped: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # the second Ctrl-C: the training threads are not waited for
         print("\nreproduce: aborted; run the same command again to continue", file=sys.stderr)
-        return 130
+        return exit_now(130, __name__)
     print(f"results: {out['json']}")
     return 0
 

@@ -6,8 +6,9 @@ With no arguments: the default CPU curriculum, configs/curriculum.yaml (cpu net 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+
+from terranav_jax.exits import exit_now
 
 
 def main(argv=None) -> int:
@@ -61,10 +62,10 @@ def main(argv=None) -> int:
         return 2
     except (TrainingDiverged, CheckpointError, RunFileError) as e:
         print(f"[train] stopped: {e}", file=sys.stderr)
-        return _exit_now(1)
-    except KeyboardInterrupt:
+        return exit_now(1, __name__)
+    except KeyboardInterrupt:  # the second Ctrl-C: the training threads are not waited for
         print("\n[train] aborted without saving", file=sys.stderr)
-        return 130
+        return exit_now(130, __name__)
     for r in out["stages"].values():
         print(describe(r))
     if out.get("interrupted"):
@@ -72,17 +73,6 @@ def main(argv=None) -> int:
         return 130
     print(f"total wall time {out['total_wall_s'] / 60:.1f} min; run directory {out['run_dir']}")
     return 0
-
-
-def _exit_now(code: int) -> int:
-    """Leave without the interpreter's shutdown: after a failed save, orbax's background threads
-    keep posting to a closed event loop and would bury the one-line reason under tracebacks.
-    Every file the run reads back was written atomically before we got here."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    if __name__ == "__main__":
-        os._exit(code)
-    return code  # called in-process (tests): return as usual
 
 
 if __name__ == "__main__":
