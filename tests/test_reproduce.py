@@ -106,6 +106,16 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
         assert fig.exists() and fig.stat().st_size > 1000 and f"results_figures/{fig.name}" in md
 
 
+def test_a_table_without_rows_in_the_plan_gets_no_figure(reproduced, tmp_path):
+    from terranav_jax.report.results import write_figures
+
+    plan, _, results = reproduced
+    without_vi = [e for e in results["rows"] if e["table"] != "VI"]
+    figures = write_figures(plan, without_vi, tmp_path)
+    assert set(figures) == {"IV", "VII"} and sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f.name for f in figures.values())
+
+
 def test_a_second_call_redoes_nothing(reproduced, monkeypatch):
     plan, out, results = reproduced
     evals = sorted((plan.out / "evaluations").glob("*.json"))

@@ -188,14 +188,18 @@ FIGURES = {"IV": ("fig6_separation.png", "Fig. 6: training reward, separated vs 
 def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Path]:
     """Figs. 6-8 from the same runs and evaluations as the tables: the training reward of the
     evaluated stage of every Table IV / VI row and seed, and the first seed's trajectories on
-    each Table VII scene (every row meets the same worlds, so each panel overlays the rows)."""
+    each Table VII scene (every row meets the same worlds, so each panel overlays the rows). A
+    table without rows in the plan gets no figure (a row without finished seeds: a placeholder)."""
     from terranav_jax.report import figures as F
     from terranav_jax.report.build import trajectory_panels
     from terranav_jax.report.runs import read_evaluation, read_run
 
     folder.mkdir(parents=True, exist_ok=True)
     out = {}
+    planned = {x["table"] for x in results}
     for table in ("IV", "VI"):
+        if table not in planned:
+            continue
         curves = []
         for e in (x for x in results if x["table"] == table and x["learned"]):
             for seed in e["seeds"]:
@@ -212,9 +216,10 @@ def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Pa
             ev = read_evaluation(evaluation_path(plan, row, result, e["stage"] or row.policy, e["seeds"][0], scene))
             ev.label = e["title"]  # a path per table row (two rows may share a network)
             evals.append(ev)
-    panels, _ = trajectory_panels(evals)
-    name, title = FIGURES["VII"]
-    out["VII"] = F.plot_trajectories(panels, folder / name, title)
+    if "VII" in planned:
+        panels, _ = trajectory_panels(evals)
+        name, title = FIGURES["VII"]
+        out["VII"] = F.plot_trajectories(panels, folder / name, title)
     return out
 
 
