@@ -674,7 +674,8 @@ def test_stages_that_do_not_load_from_one_another_train_side_by_side(tiny, froze
 def test_the_stage_schedule_keeps_its_width_and_an_error_stops_the_others(tmp_path):
     """_schedule: in config order among the ready stages, at most `width` at once, each on a free
     line; after an error (or a stop) nothing new starts, the running ones see the stop flag,
-    and the error is raised once they have ended. scheduled_wall replays the same order."""
+    and the error is raised once they have ended; so is an error in recording a result (on_result).
+    scheduled_wall replays the same order."""
     import time
 
     from terranav_jax.train.run import _schedule
@@ -717,6 +718,22 @@ def test_the_stage_schedule_keeps_its_width_and_an_error_stops_the_others(tmp_pa
     with pytest.raises(RuntimeError, match="stage b broke"):
         _schedule(list("abcde"), deps, set(), 2, failing, stop, lambda n, r: None)
     assert seen == {"c": True}  # c ran beside b and stopped; d and e never started
+
+    def summary_fails(name, result):  # as writing summary.json on a full disk does
+        raise OSError("no space left on device")
+
+    def b_ends_at_once(name, line):
+        if name in "ab":
+            return {"stage": name}
+        seen[name] = polls_the_stop_flag(stop)
+        return {"stage": name, "interrupted": True}
+
+    seen.clear()
+    stop = StopFlag()
+    with pytest.raises(OSError, match="no space"):
+        _schedule(list("abcde"), deps, set(), 2, b_ends_at_once, stop,
+                  lambda n, r: summary_fails(n, r) if n == "b" else None)
+    assert seen == {"c": True}  # recording b failed: c, beside it, saw the stop and ended first
 
     from terranav_jax.train.run import scheduled_wall
 

@@ -443,8 +443,9 @@ def _schedule(names: list[str], deps: dict, done: set, width: int, one: Callable
     """Runs one(name, line) for every stage of `names` in threads: a stage starts once the stages
     it loads from are done, the first ready in config order, at most `width` at once (`line`:
     a free slot, 0 ... width - 1, for its progress bars). `on_result` is called in this thread
-    as each stage ends. Nothing starts after a stop or an error; an error stops the others (they
-    save, as on Ctrl-C) and is raised once every stage has ended. Returns ({name: result} of the
+    as each stage ends. Nothing starts after a stop or an error; an error (in a stage or in
+    `on_result`) stops the others (they save, as on Ctrl-C) and is raised once every stage has
+    ended. Returns ({name: result} of the
     finished stages, the first interrupted stage or None)."""
     done, waiting = set(done), list(names)
     finished, errors, interrupted = {}, {}, None
@@ -481,7 +482,11 @@ def _schedule(names: list[str], deps: dict, done: set, width: int, one: Callable
         else:
             done.add(name)
             finished[name] = result
-            on_result(name, result)
+            try:
+                on_result(name, result)
+            except BaseException as e:  # noqa: BLE001 - e.g. a full disk: the running stages stop and save first
+                stop.requested = True
+                errors[name] = e
     if errors:
         raise errors[next(n for n in names if n in errors)]
     return finished, interrupted
