@@ -189,7 +189,7 @@ def main(argv=None) -> int:
         if not isinstance(e, (TrainingDiverged, CheckpointError, RunFileError, EvalError)):
             raise
         print(f"reproduce: stopped: {e}", file=sys.stderr)
-        return 1
+        return exit_now(1, __name__)
     except KeyboardInterrupt:  # the second Ctrl-C: the training threads are not waited for
         print("\nreproduce: aborted; run the same command again to continue", file=sys.stderr)
         return exit_now(130, __name__)
