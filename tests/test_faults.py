@@ -203,8 +203,9 @@ def test_checkpoints_from_several_threads_at_once_all_complete(tmp_path):
     threads = [threading.Thread(target=work, args=(t,), daemon=True) for t in range(4)]
     for thread in threads:
         thread.start()
+    deadline = time.time() + 120  # for all four together
     for thread in threads:
-        thread.join(timeout=120)
+        thread.join(timeout=max(0.0, deadline - time.time()))
     assert not any(thread.is_alive() for thread in threads), "checkpoint saves hung"
     assert errors == []
 

@@ -109,7 +109,9 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
 def test_a_table_without_rows_in_the_plan_gets_no_figure(reproduced, tmp_path):
     from terranav_jax.report.results import write_figures
 
-    plan, _, results = reproduced
+    plan, out, results = reproduced
+    for old in out["figures"].values():  # an earlier build's figures, Fig. 7 among them
+        shutil.copy(old, tmp_path / old.name)
     without_vi = [e for e in results["rows"] if e["table"] != "VI"]
     figures = write_figures(plan, without_vi, tmp_path)
     assert set(figures) == {"IV", "VII"} and sorted(p.name for p in tmp_path.iterdir()) == sorted(

@@ -189,7 +189,8 @@ def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Pa
     """Figs. 6-8 from the same runs and evaluations as the tables: the training reward of the
     evaluated stage of every Table IV / VI row and seed, and the first seed's trajectories on
     each Table VII scene (every row meets the same worlds, so each panel overlays the rows). A
-    table without rows in the plan gets no figure (a row without finished seeds: a placeholder)."""
+    table without rows in the plan gets no figure, and one left by an earlier build is removed
+    (a row without finished seeds: a placeholder)."""
     from terranav_jax.report import figures as F
     from terranav_jax.report.build import trajectory_panels
     from terranav_jax.report.runs import read_evaluation, read_run
@@ -197,6 +198,8 @@ def write_figures(plan: Plan, results: list[dict], folder: Path) -> dict[str, Pa
     folder.mkdir(parents=True, exist_ok=True)
     out = {}
     planned = {x["table"] for x in results}
+    for table in set(FIGURES) - planned:
+        (folder / FIGURES[table][0]).unlink(missing_ok=True)
     for table in ("IV", "VI"):
         if table not in planned:
             continue
