@@ -376,8 +376,8 @@ def test_should_validate_follows_the_screen():
 
     from terranav_jax.train.selection import fewest_successes
 
-    stage = SimpleNamespace(selection=SimpleNamespace(screen_margin=0.15, screen_episodes=20, eval_episodes=100,
-                                                      stop_decided=True))
+    stage = SimpleNamespace(selection=SimpleNamespace(screen_margin=0.15, screen_floor=0.0, screen_episodes=20,
+                                                      eval_episodes=100, stop_decided=True))
     best = SimpleNamespace(info={"success_rate": 0.8})
     screen = lambda rate, n=20: {"success_rate": rate, "episodes": n}  # noqa: E731
     assert should_validate(stage, best, None)  # no screening: always
@@ -392,6 +392,16 @@ def test_should_validate_follows_the_screen():
     assert fewest_successes(stage, None, "val") == 0 == fewest_successes(stage, SimpleNamespace(info=None), "val")
     off = SimpleNamespace(selection=SimpleNamespace(**{**vars(stage.selection), "stop_decided": False}))
     assert fewest_successes(off, best, "val") == 0
+    # screen_floor: no validation under it, with or without a best so far; the higher of the two
+    # thresholds decides a screen, and a screen stops early against the floor alone too
+    floored = SimpleNamespace(selection=SimpleNamespace(**{**vars(stage.selection), "screen_floor": 0.4}))
+    assert not should_validate(floored, None, screen(0.35)) and should_validate(floored, None, screen(0.4))
+    assert not should_validate(floored, SimpleNamespace(info=None), screen(0.35))
+    assert should_validate(floored, best, screen(0.65)) and not should_validate(floored, best, screen(0.6))
+    low = SimpleNamespace(info={"success_rate": 0.3})  # best - margin = 0.15: the floor decides
+    assert not should_validate(floored, low, screen(0.35)) and should_validate(stage, low, screen(0.35))
+    assert fewest_successes(floored, None, "screen") == 8 == fewest_successes(floored, low, "screen")
+    assert fewest_successes(floored, best, "screen") == 13 and fewest_successes(floored, None, "val") == 0
 
 
 def test_screening_decides_the_validations(tiny, tmp_path):
@@ -437,6 +447,8 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
         # whatever the training's float rounding on this machine (the seed depends on it)
         rng = np.random.default_rng(seed)
         success = rng.random(num) < rng.uniform(0.05, 0.95)
+        if not ran:  # the first screen fails whole: under the floor with no best yet
+            success[:] = False
         finished = np.ones(num, bool)
         if need:  # the rollout's rule, episodes ending in order
             failures = np.cumsum(~success)
@@ -455,12 +467,16 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
     for stop in (False, True):
         ran.clear()
         cfg = tiny_config(tmp_path, iterations=6 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
-                          screen_episodes=4, screen_margin=0.25, stop_decided=stop)
+                          screen_episodes=4, screen_margin=0.25, screen_floor=0.5, stop_decided=stop)
         result = run_stage(tmp_path / f"stop{stop}", cfg, 0, StopFlag(), progress=False, trainer=trainer)
         with (tmp_path / f"stop{stop}" / "a" / "evals.csv").open() as f:
-            rows = [(r["split"], int(r["iteration"]), int(r["episodes"])) for r in csv.DictReader(f)]
+            rows = [(r["split"], int(r["iteration"]), int(r["episodes"]), float(r["success_rate"]))
+                    for r in csv.DictReader(f)]
         out[stop] = (result, ckpt_lib.load_params(tmp_path / f"stop{stop}" / "a"), rows, sum(ran))
     (full, full_params, full_rows, full_n), (cut, cut_params, cut_rows, cut_n) = out[False], out[True]
+    # screen_floor: a screen under 0.5 gets no validation, the first one (no best yet) included
+    low = {r[1] for r in full_rows if r[0] == "screen" and r[3] < 0.5}
+    assert CHUNK in low and not low & {r[1] for r in full_rows if r[0] == "val"}
     assert cut["selected"] == full["selected"] and cut["eval"] == full["eval"]
     assert leaves_equal(cut_params, full_params)
     assert [r[:2] for r in cut_rows] == [r[:2] for r in full_rows]  # the same screens and validations ran
@@ -916,6 +932,10 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["select_best=true", "eval_every=50", "screen_episodes=100"])
     with pytest.raises(ConfigError, match=r"screen_margin: must be in \[0, 1\]"):
         load_config(STAGE1, ["screen_margin=2"])
+    with pytest.raises(ConfigError, match=r"screen_floor: must be in \[0, 1\]"):
+        load_config(STAGE1, ["select_best=true", "eval_every=50", "screen_episodes=20", "screen_floor=1.5"])
+    with pytest.raises(ConfigError, match=r"screen_floor: a floor for screens needs screen_episodes > 0"):
+        load_config(STAGE1, ["screen_floor=0.4"])
 
 
 def test_linear_lr_schedule_falls_to_lr_end():

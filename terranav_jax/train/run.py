@@ -241,9 +241,10 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                         f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
                         + (" (best so far: kept)" if kept else "") if whole else
                         decided(summary, sel.eval_episodes, "validation"))
-                else:
-                    msg += (f" (under the best validation {best.info['success_rate']:.2f} minus "
-                            f"{sel.screen_margin:g}: no validation)")
+                else:  # under the floor, or too far under the best validation
+                    need = max([sel.screen_floor] + ([best.info["success_rate"] - sel.screen_margin]
+                                                     if best is not None and best.info is not None else []))
+                    msg += f" (a validation needs a screen success of {need:.2f}: no validation)"
                 if bar is not None:
                     bar.write(msg)
                 else:

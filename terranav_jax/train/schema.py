@@ -192,7 +192,9 @@ class SelectionConfig:
     evaluation, which runs on the separate test episodes (DQN's greedy success oscillates from
     chunk to chunk; this keeps the peak). Screening (our addition): each validation first runs
     on `screen_episodes` separate SCREENING episodes, and the full validation runs only when
-    the screen's success rate is at least the best validation so far minus `screen_margin`.
+    the screen's success rate is at least the best validation so far minus `screen_margin`, and
+    at least `screen_floor` (our addition: parameters that fail most of a screen are not worth
+    a validation; the stage's last parameters are always validated, so a stage has a result).
     Decided early (`stop_decided`, our addition): a screen stops as soon as it can no longer
     pass, and a validation as soon as it can no longer reach the best's success rate (fewer
     successes left possible than needed, `selection.fewest_successes`); the parameters kept are
@@ -207,6 +209,7 @@ class SelectionConfig:
     select_best: bool = False
     screen_episodes: int = 0  # 0 = no screen: every evaluation is a full validation
     screen_margin: float = 0.15
+    screen_floor: float = 0.0  # no validation after a screen below this success rate
     stop_decided: bool = True  # screens and validations stop once their outcome is decided
     restarts: int = 1
     concurrent_restarts: int = 2  # restarts training at once (a 32-env stage keeps about one core busy)
@@ -226,6 +229,10 @@ class SelectionConfig:
             raise ConfigError(f"{p}.screen_episodes: a screen must be smaller than a validation "
                               f"(eval_episodes = {self.eval_episodes}), got {self.screen_episodes}")
         _within(f"{p}.screen_margin", self.screen_margin, 0.0, 1.0)
+        _within(f"{p}.screen_floor", self.screen_floor, 0.0, 1.0)
+        if self.screen_floor and not self.screen_episodes:
+            raise ConfigError(f"{p}.screen_floor: a floor for screens needs screen_episodes > 0, got "
+                              f"screen_floor={self.screen_floor}")
         if self.restarts < 1:
             raise ConfigError(f"{p}.restarts: must be >= 1, got {self.restarts}")
         if self.concurrent_restarts < 1:

@@ -10,14 +10,19 @@ from terranav_jax.train import checkpoint, files
 from terranav_jax.train.config import StageConfig
 
 
-def screen_passes(stage: StageConfig, best: "BestParams", success_rate: float) -> bool:
-    return success_rate >= best.info["success_rate"] - stage.selection.screen_margin - 1e-9
+def screen_passes(stage: StageConfig, best: "BestParams | None", success_rate: float) -> bool:
+    """Whether a screen's success rate earns a validation: at least `screen_floor`, and within
+    `screen_margin` of the best validation so far (when there is one)."""
+    sel = stage.selection
+    if success_rate < sel.screen_floor - 1e-9:
+        return False
+    return best is None or best.info is None or success_rate >= best.info["success_rate"] - sel.screen_margin - 1e-9
 
 
 def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict | None) -> bool:
     """Whether a full validation runs after this screen (always without screening; never after a
     screen that stopped early, decided: `fewest_successes`)."""
-    if screen is None or best is None or best.info is None:
+    if screen is None:
         return True
     if screen["episodes"] < stage.selection.screen_episodes:
         return False
@@ -26,12 +31,13 @@ def should_validate(stage: StageConfig, best: "BestParams | None", screen: dict 
 
 def fewest_successes(stage: StageConfig, best: "BestParams | None", split: str) -> int:
     """For `stop_decided`: the fewest successes out of the split's episodes with which a screen
-    can still pass (split "screen") or a validation can still be kept (split "val": a success
-    rate at least the best's, the mean return deciding a tie); 0 (never stop) without a best
-    so far or with stop_decided off. An evaluation stops once fewer successes remain possible,
-    so the parameters kept are the same as with every episode run."""
+    can still pass (split "screen": `screen_passes`) or a validation can still be kept (split
+    "val": a success rate at least the best's, the mean return deciding a tie); 0 (never stop)
+    with stop_decided off, or for a validation without a best so far. An evaluation stops once
+    fewer successes remain possible, so the parameters kept are the same as with every episode run."""
     sel = stage.selection
-    if not (sel.stop_decided and best is not None and best.info is not None):
+    has_best = best is not None and best.info is not None
+    if not sel.stop_decided or (split != "screen" and not has_best):
         return 0
     n = sel.screen_episodes if split == "screen" else sel.eval_episodes
     can_win = (lambda r: screen_passes(stage, best, r)) if split == "screen" else \
