@@ -26,7 +26,7 @@ rows:
   # The curriculum (Table II): Pose+Image+Point of Table VII, DifeNet of Table VI (its stage 2),
   # the separated row of Table IV.
   - name: curriculum
-    config: configs/curriculum.yaml
+    config: configs/archived/curriculum.yaml
     results:
       - {table: VII, algorithm: pose_image_point, stage: stage4_full,
          note: "stage 4's two restarts start from stage 2's and stage 3's policies (Pose+Image, Pose+Point: both from their one; Laser-, RGB-only: fresh)"}
@@ -43,21 +43,21 @@ rows:
   # Table VII: the other perceptions, each as the curriculum's stage 4 (its learner, collection,
   # selection and restarts; rugged_obstacle, reward R) on that seed's curriculum modules.
   - name: pose_image            # through the curriculum with pose and image: stages 1, 2, then 4
-    config: configs/stage4_full.yaml
+    config: configs/archived/stage4_full.yaml
     overrides:
       - "modalities=[pose, image]"
       - "load={pose: '{curriculum}/stage1_pose', image: '{curriculum}/stage2_image', policy: '{curriculum}/stage2_image'}"
       - "freeze=[pose, image]"
     results: [{table: VII, algorithm: pose_image, reference: curriculum/stage4_full}]
   - name: pose_point            # through the curriculum with pose and point: stages 1, 3, then 4
-    config: configs/stage4_full.yaml
+    config: configs/archived/stage4_full.yaml
     overrides:
       - "modalities=[pose, point]"
       - "load={pose: '{curriculum}/stage1_pose', point: '{curriculum}/stage3_point', policy: '{curriculum}/stage3_point'}"
       - "freeze=[pose, point]"
     results: [{table: VII, algorithm: pose_point, reference: curriculum/stage4_full}]
   - name: laser_only            # Tai et al.: 10-beam laser + pose, no LSTM; the laser encoder trains
-    config: configs/stage4_full.yaml
+    config: configs/archived/stage4_full.yaml
     overrides:
       - "modalities=[pose, laser]"
       - "net.use_lstm=false"
@@ -65,7 +65,7 @@ rows:
       - "freeze=[pose]"
     results: [{table: VII, algorithm: laser_only, reference: curriculum/stage4_full}]
   - name: rgb_only              # Ma et al.: shaded RGB + pose, no LSTM; the image encoder trains
-    config: configs/stage4_full.yaml
+    config: configs/archived/stage4_full.yaml
     overrides:
       - "modalities=[pose, rgb]"
       - "net.use_lstm=false"
@@ -77,26 +77,26 @@ rows:
   # Table VI: the image encoders, each as the curriculum's stage 2 (flat_obstacle, R2) on that
   # seed's stage-1 pose module (and, with an LSTM, its policy, as stage 2 loads it).
   - name: vgg16
-    config: configs/stage2_image.yaml
+    config: configs/archived/stage2_image.yaml
     overrides: ["net.image_encoder=vgg16", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
     results: [{table: VI, algorithm: vgg16, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
   - name: resnet18
-    config: configs/stage2_image.yaml
+    config: configs/archived/stage2_image.yaml
     overrides: ["net.image_encoder=resnet18", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
     results: [{table: VI, algorithm: resnet18, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
   - name: resnet50
-    config: configs/stage2_image.yaml
+    config: configs/archived/stage2_image.yaml
     overrides: ["net.image_encoder=resnet50", "load={pose: '{curriculum}/stage1_pose', policy: '{curriculum}/stage1_pose'}"]
     results: [{table: VI, algorithm: resnet50, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
   - name: difenet_no_lstm       # no LSTM: the curriculum's policy cannot be loaded
-    config: configs/stage2_image.yaml
+    config: configs/archived/stage2_image.yaml
     overrides: ["net.use_lstm=false", "load={pose: '{curriculum}/stage1_pose'}"]
     results: [{table: VI, algorithm: difenet_no_lstm, scenes: [flat_obstacle], reference: curriculum/stage2_image}]
 
   # Table IV: no modal separation and no curriculum: the full network from scratch on
   # rugged_obstacle with stage 4's learner and the whole curriculum's budget (2 restarts x 12,000 x 32 = 768k env steps; the curriculum: 755k).
   - name: nonseparated
-    config: configs/stage4_full.yaml
+    config: configs/archived/stage4_full.yaml
     overrides: ["load={}", "freeze=[]", "iterations=12000"]
     results: [{table: IV, algorithm: non_separated, reference: curriculum}]
 

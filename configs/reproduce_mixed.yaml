@@ -18,7 +18,7 @@ episodes_per_scene: 100
 eval_seed: 0
 rows:
 - name: curriculum
-  config: configs/curriculum.yaml
+  config: configs/archived/curriculum.yaml
   results:
   - table: VII
     algorithm: pose_image_point
@@ -33,7 +33,7 @@ rows:
   overrides:
   - stages.stage4_full.task.scenario=train_mixed
 - name: pose_image
-  config: configs/stage4_full.yaml
+  config: configs/archived/stage4_full.yaml
   overrides:
   - modalities=[pose, image]
   - 'load={pose: ''{curriculum}/stage1_pose'', image: ''{curriculum}/stage2_image'', policy: ''{curriculum}/stage2_image''}'
@@ -45,7 +45,7 @@ rows:
     reference: curriculum/stage4_full
     note: stage 4 trained on train_mixed, as every learned row here
 - name: pose_point
-  config: configs/stage4_full.yaml
+  config: configs/archived/stage4_full.yaml
   overrides:
   - modalities=[pose, point]
   - 'load={pose: ''{curriculum}/stage1_pose'', point: ''{curriculum}/stage3_point'', policy: ''{curriculum}/stage3_point''}'
@@ -57,7 +57,7 @@ rows:
     reference: curriculum/stage4_full
     note: stage 4 trained on train_mixed, as every learned row here
 - name: laser_only
-  config: configs/stage4_full.yaml
+  config: configs/archived/stage4_full.yaml
   overrides:
   - modalities=[pose, laser]
   - net.use_lstm=false
@@ -70,7 +70,7 @@ rows:
     reference: curriculum/stage4_full
     note: stage 4 trained on train_mixed, as every learned row here
 - name: rgb_only
-  config: configs/stage4_full.yaml
+  config: configs/archived/stage4_full.yaml
   overrides:
   - modalities=[pose, rgb]
   - net.use_lstm=false
@@ -84,7 +84,7 @@ rows:
     reference: curriculum/stage4_full
     note: stage 4 trained on train_mixed, as every learned row here
 - name: nonseparated
-  config: configs/stage4_full.yaml
+  config: configs/archived/stage4_full.yaml
   overrides:
   - load={}
   - freeze=[]

@@ -182,6 +182,27 @@ def test_the_plans_archive_is_kept_by_git(plan_file):
     assert out.returncode == 1, f"{probe} is ignored by git"
 
 
+@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml"])
+def test_every_archived_run_was_trained_with_its_rows_config(plan_file):
+    """Each run in a plan's archive has its row's config at its seed, as `reproduce` compares them
+    before training on (and as results.json's budgets are read from the configs). A change to a
+    config a plan names (configs/archived/) would make the archive another protocol's."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    plan = P.load_plan(root / "configs" / plan_file)
+    checked = 0
+    for row in plan.rows:
+        for seed in plan.seeds if row.learned else []:
+            saved = plan.archived_dir(row.name, seed) / "config.yaml"
+            if not saved.exists():
+                continue
+            ours = R._comparable(plan, to_dict(P.row_config(plan, row, seed)))
+            assert R._comparable(plan, to_dict(read_config(saved.parent))) == ours, f"{row.name} seed {seed}"
+            checked += 1
+    assert checked >= 12  # the archives hold 27 (main) and 14 (mixture) runs
+
+
 def test_the_mixture_plan_differs_from_the_plan_only_in_stage_4s_scenes():
     """configs/reproduce_mixed.yaml: each of its learned rows is configs/reproduce.yaml's row of
     that name (learner, budget, selection, restarts, sensors, what it loads) with stage 4 trained

@@ -1,0 +1,22 @@
+# FROZEN: the protocol of the reproduction plans' archived runs (configs/reproduce.yaml,
+# configs/reproduce_mixed.yaml; docs/report/runs/, docs/report/mixed/runs/), as they were
+# trained. A plan compares each archived run with its row's config and reports env-step budgets
+# from it, so this file must not change; configs/curriculum.yaml is the default curriculum and
+# may move on (tests/test_reproduce.py checks every archived run against its row).
+# Table II, stage 4 (Pose + Image + Point): rugged terrain with obstacles, R = all five terms
+# (r_goal 1000). The pose, image and point encoders are loaded (stages 1, 2, 3) and frozen:
+# only the policy module (LSTM and dueling heads) trains. Alone, this file starts the policy
+# fresh; add "load.policy=[runs/<run>/stage2_image, runs/<run>/stage3_point]" for the curriculum's
+# warm starts (restart 0 from stage 2's policy, restart 1 from stage 3's).
+#   python -m terranav_jax.train --config configs/archived/stage4_full.yaml \
+#       load.pose=runs/<run>/stage1_pose load.image=runs/<run>/stage2_image load.point=runs/<run>/stage3_point
+name: stage4_full
+seed: 0
+net_preset: cpu
+stages:
+  - base: curriculum.yaml#stage4_full   # the curriculum's stage, except:
+    transfer:
+      load:
+        pose: runs/stage1_pose-latest/stage1_pose
+        image: runs/stage2_image-latest/stage2_image
+        point: runs/stage3_point-latest/stage3_point
