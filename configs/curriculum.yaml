@@ -24,9 +24,11 @@
 #
 # Model selection (select_best): a greedy evaluation on 100 validation episodes every
 # `eval_every` iterations; the best one's parameters become the stage's result (the checkpoint
-# later stages load); the final evaluation runs on separate test episodes. Screens: a
-# 20-episode screen first, and the validation only when the screen is within screen_margin of
-# the best. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
+# later stages load); the final evaluation runs on separate test episodes. Screens, in every
+# stage: a 34-episode screen first (34 = the evaluation program's env slots for 100 episodes,
+# so a screen is one pass of the slots), and the validation only when the screen reaches
+# screen_floor and is within screen_margin of the best; the last parameters are always
+# validated. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
 # default: too few successes left possible to pass the screen or to reach the best), which keeps
 # the same parameters. Restarts: K runs from the same start with their own training keys; the
 # best on validation is kept. They train two at a time (selection.concurrent_restarts, in threads:
@@ -48,6 +50,9 @@ defaults:
     eval_episodes: 100
     eval_every: 50
     select_best: true
+    screen_episodes: 34         # a screen before each validation (see the header)
+    screen_margin: 0.2          # validate when the screen is at least the best validation - 0.2
+    screen_floor: 0.4           # ... and at least 0.4
 stages:
   - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
     task: {scenario: flat_open, modalities: [pose], reward: R1, r_goal: 500}
@@ -60,7 +65,7 @@ stages:
   - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
     task: {scenario: flat_obstacle, modalities: [pose, image], reward: R2, r_goal: 1000}
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
-    collection: {iterations: 600}                           # 77k env steps
+    collection: {iterations: 800}                           # 102k env steps
     learner:
       batch_size: 32            # Table III
       updates_per_iteration: 8  # replay ratio 8 x 32 / 128 = 2
@@ -85,8 +90,6 @@ stages:
     selection:
       restarts: 2               # two training keys, the better on validation kept
       eval_every: 250
-      screen_episodes: 20
-      screen_margin: 0.2
       success_bar: 0.85
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
     base: "#stage3_point"       # stage 3's rough-terrain learner and collection, except:
