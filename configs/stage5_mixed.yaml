@@ -3,7 +3,8 @@
 # variations, drawn per episode), from a stage-4 result (by default the shipped model's).
 # Measured from the model shipped then (one-speed actions; docs/experiments.md, 2026-12-17
 # evening): it gained on scattered obstacles and lost on pits, (a)-(e) pooled 0.83 against 0.86,
-# so the default curriculum ends at stage 4.
+# so the default curriculum ends at stage 4. (Its selection is stage 4's, so it follows the
+# curriculum's: that run had 20-episode screens and no screen floor.)
 #   python -m terranav_jax.train --config configs/stage5_mixed.yaml [load.policy=runs/<run>/stage4_full ...]
 name: stage5_mixed
 seed: 0

@@ -15,7 +15,7 @@ all `n` episodes have ended. Episode i's outcome depends only on its key (each e
 vmapped batch steps on its own), so it is the same whichever slot runs it, whatever `slots`.
 
 `n` is traced (at most `capacity`, the length of `keys`), so every evaluation of one env and
-network (screens of 20 episodes, validations and tests of 100) shares ONE compiled program.
+network (a stage's screens, validations and tests) shares ONE compiled program.
 
 Decided early (`need`, traced; 0: never): the loop also ends as soon as fewer than `need` of
 the `n` episodes can still succeed (n minus the failures so far), so a validation that can no

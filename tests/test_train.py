@@ -925,7 +925,7 @@ def test_bad_value_is_named():
     with pytest.raises(ConfigError, match=r"^concurrent_stages: must be >= 1, got 0$"):
         load_config(STAGE1, ["concurrent_stages=0"])
     with pytest.raises(ConfigError, match=r"restarts: 2 restarts need select_best"):
-        load_config(STAGE1, ["restarts=2", "select_best=false"])
+        load_config(STAGE1, ["restarts=2", "select_best=false", "screen_episodes=0"])
     with pytest.raises(ConfigError, match=r"screen_episodes: .*need select_best"):
         load_config(STAGE1, ["screen_episodes=20", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: a screen must be smaller than a validation"):
@@ -934,8 +934,6 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["screen_margin=2"])
     with pytest.raises(ConfigError, match=r"screen_floor: must be in \[0, 1\]"):
         load_config(STAGE1, ["select_best=true", "eval_every=50", "screen_episodes=20", "screen_floor=1.5"])
-    with pytest.raises(ConfigError, match=r"screen_floor: a floor for screens needs screen_episodes > 0"):
-        load_config(STAGE1, ["screen_floor=0.4"])
 
 
 def test_linear_lr_schedule_falls_to_lr_end():

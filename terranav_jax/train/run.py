@@ -48,7 +48,7 @@ from terranav_jax.train.keys import eval_key, restart_key, screen_key, validatio
 from terranav_jax.train.logs import StageLogger, describe
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir, training_lock,
                                        stage_directory, stage_record)
-from terranav_jax.train.selection import BestParams, best_restart, fewest_successes, should_validate
+from terranav_jax.train.selection import BestParams, best_restart, fewest_successes, screen_passes, should_validate
 
 
 # ---------------------------------------------------------------- Ctrl-C
@@ -242,9 +242,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                         + (" (best so far: kept)" if kept else "") if whole else
                         decided(summary, sel.eval_episodes, "validation"))
                 else:  # under the floor, or too far under the best validation
-                    need = max([sel.screen_floor] + ([best.info["success_rate"] - sel.screen_margin]
-                                                     if best is not None and best.info is not None else []))
-                    msg += f" (a validation needs a screen success of {need:.2f}: no validation)"
+                    n = sel.screen_episodes
+                    need = next((s for s in range(n + 1) if screen_passes(stage, best, s / n)), n)
+                    msg += f" (a validation needs {need} of {n} screen successes: no validation)"
                 if bar is not None:
                     bar.write(msg)
                 else:

@@ -209,7 +209,7 @@ class SelectionConfig:
     select_best: bool = False
     screen_episodes: int = 0  # 0 = no screen: every evaluation is a full validation
     screen_margin: float = 0.15
-    screen_floor: float = 0.0  # no validation after a screen below this success rate
+    screen_floor: float = 0.0  # no validation after a screen below this success rate (no screens: unused)
     stop_decided: bool = True  # screens and validations stop once their outcome is decided
     restarts: int = 1
     concurrent_restarts: int = 2  # restarts training at once (a 32-env stage keeps about one core busy)
@@ -230,9 +230,6 @@ class SelectionConfig:
                               f"(eval_episodes = {self.eval_episodes}), got {self.screen_episodes}")
         _within(f"{p}.screen_margin", self.screen_margin, 0.0, 1.0)
         _within(f"{p}.screen_floor", self.screen_floor, 0.0, 1.0)
-        if self.screen_floor and not self.screen_episodes:
-            raise ConfigError(f"{p}.screen_floor: a floor for screens needs screen_episodes > 0, got "
-                              f"screen_floor={self.screen_floor}")
         if self.restarts < 1:
             raise ConfigError(f"{p}.restarts: must be >= 1, got {self.restarts}")
         if self.concurrent_restarts < 1:
