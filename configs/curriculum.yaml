@@ -24,8 +24,8 @@
 #
 # Model selection (select_best): a greedy evaluation on 100 validation episodes every
 # `eval_every` iterations; the best one's parameters become the stage's result (the checkpoint
-# later stages load); the final evaluation runs on separate test episodes. Screens, in every
-# stage: a 34-episode screen first (34 = the evaluation program's env slots for 100 episodes,
+# later stages load); the final evaluation runs on separate test episodes. Screens, in stages
+# 2-4: a 34-episode screen first (34 = the evaluation program's env slots for 100 episodes,
 # so a screen is one pass of the slots), and the validation only when the screen reaches
 # screen_floor and is within screen_margin of the best; the last parameters are always
 # validated. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
@@ -61,7 +61,9 @@ stages:
       batch_size: 1024          # Table III
       updates_per_iteration: 4  # replay ratio 4 x 1024 / 256 = 16
     replay: {buffer_size: 200000}
-    selection: {success_bar: 0.95}
+    selection:
+      success_bar: 0.95
+      screen_episodes: 0        # no screens: here they cost more evaluation than they saved
   - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
     task: {scenario: flat_obstacle, modalities: [pose, image], reward: R2, r_goal: 1000}
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
