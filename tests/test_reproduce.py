@@ -203,6 +203,21 @@ def test_every_archived_run_was_trained_with_its_rows_config(plan_file):
     assert checked >= 12  # the archives hold 27 (main) and 14 (mixture) runs
 
 
+def test_the_archives_scenarios_are_the_files_it_was_trained_and_evaluated_on():
+    """Run folders name their scenarios; configs/archived/scenarios.yaml holds the sha256 of each
+    shipped scenario file as the archive used it. An edited scenario fails here by name."""
+    import hashlib
+
+    from terranav_jax.env.scenario import SCENARIO_DIR, shipped_scenarios
+
+    frozen = yaml.safe_load((SCENARIO_DIR.parents[0] / "archived" / "scenarios.yaml").read_text())
+    assert {"rugged_obstacle", "train_mixed", "test_e_novel_pits", "heldout_pit_field"} <= set(frozen)
+    assert set(frozen) <= set(shipped_scenarios()), "a frozen scenario file was removed"
+    for name, digest in frozen.items():
+        got = hashlib.sha256((SCENARIO_DIR / f"{name}.yaml").read_bytes()).hexdigest()
+        assert got == digest, f"configs/scenarios/{name}.yaml changed since the archive used it"
+
+
 def test_the_mixture_plan_differs_from_the_plan_only_in_stage_4s_scenes():
     """configs/reproduce_mixed.yaml: each of its learned rows is configs/reproduce.yaml's row of
     that name (learner, budget, selection, restarts, sensors, what it loads) with stage 4 trained
