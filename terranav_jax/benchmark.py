@@ -245,7 +245,7 @@ def time_training(kind: str = "pose", num_envs: int | None = 32, iterations: int
     reset_peak_rss()
     chex.clear_trace_counter()  # the chunk asserts one trace per trainer; a process may time several
     t0 = time.perf_counter()
-    trainer = make_trainer(stage, net_config(cfg, stage), devices=devs if devs else None)
+    trainer = make_trainer(stage, net_config(cfg, stage), devices=devs if devs else None, keep=False)  # timed afresh
     state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(seed)))
     init_s = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -104,7 +104,7 @@ def test_reset_draws_each_episode_from_the_distribution(tmp_path):
     path = _write(tmp_path, "mix.yaml", "mixture:\n  - {scenario: flat_obstacle}\n"
                   "  - {scenario: flat_obstacle, overrides: {start_goal.distance: [8.0, 8.0], max_steps: 77}}\n")
     mix = make_env(path)
-    s = jax.vmap(mix.reset)(jax.random.split(jax.random.PRNGKey(4), 64))
+    s = jax.jit(jax.vmap(mix.reset))(jax.random.split(jax.random.PRNGKey(4), 64))
     dist = jnp.linalg.norm(s.info["world"].goal - s.info["world"].start[:, :2], axis=1)
     short = np.asarray(s.info["params"].max_steps) == 77
     assert 0 < short.sum() < 64

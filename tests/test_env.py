@@ -211,7 +211,7 @@ def test_goal_range_caps_the_observed_distance_only(flat_env):
 def test_scenes_without_relief_render_by_the_plane_with_the_same_observations(monkeypatch):
     """flat_open / flat_obstacle have no relief, so their cameras use the exact plane caster;
     rugged scenes keep the height-field caster. On flat_obstacle (depth camera, pillars ahead)
-    the plane env observes what the height-field env observes, step for step."""
+    the plane env observes what the height-field env observes, state for state."""
     from terranav_jax.env import scenario as scenario_mod
     from terranav_jax.env import ugv_env
     from terranav_jax.env.distribution import distribution
@@ -231,16 +231,22 @@ def test_scenes_without_relief_render_by_the_plane_with_the_same_observations(mo
     field_env = make_env("flat_obstacle", config=config)
     assert field_env.sensors.depth.method == "columns"
 
-    def run(env):
-        reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
-        state = reset(jax.random.split(jax.random.PRNGKey(4), N))
-        frames = [state.obs["depth"]]
-        for _ in range(10):
-            state = step(state, jnp.zeros((N,), jnp.int32) + env.num_actions // 2)
-            frames.append(state.obs["depth"])
-        return np.asarray(jnp.stack(frames), np.float32), np.asarray(state.metrics["d_obs"])
+    # Physics does not depend on the caster, so one episode of the plane env (one compiled MJX
+    # step) gives the states, and both envs sense each of them as reset and step do (`_frame`).
+    reset, step = jax.jit(jax.vmap(plane_env.reset)), jax.jit(jax.vmap(plane_env.step))
+    states = [reset(jax.random.split(jax.random.PRNGKey(4), N))]
+    for _ in range(10):
+        states.append(step(states[-1], jnp.full((N,), plane_env.num_actions // 2, jnp.int32)))
 
-    (a, d_a), (b, d_b) = run(plane_env), run(field_env)
+    def sense(env):
+        frame = jax.jit(jax.vmap(lambda s: env._frame(s.data, s.info["world"], s.info["key"])))
+        frames = [frame(s) for s in states]
+        return (np.stack([np.asarray(f["stack"]["depth"], np.float32) for f in frames]),
+                np.stack([np.asarray(f["d_obs"]) for f in frames]))
+
+    (a, d_a), (b, d_b) = sense(plane_env), sense(field_env)
+    np.testing.assert_allclose(a[-1], np.asarray(states[-1].obs["depth"][:, -1], np.float32), atol=1e-4)  # observed
+    np.testing.assert_allclose(d_a[-1], np.asarray(states[-1].metrics["d_obs"]), atol=1e-4)
     assert (np.abs(a - b) <= 2e-2).mean() >= 0.999  # float16 frames; grazing pixels at max range aside
     np.testing.assert_allclose(d_a, d_b, atol=2e-3)
     assert (a < 5.0).any()  # the images see obstacles and ground, not only sky

@@ -4,7 +4,8 @@ and plans checked before anything trains.
 
 One tiny plan for the file: the suite's tiny training config (tests/tiny.py: one compiled
 chunk) as two rows, the second loading the first's pose module, over two seeds, evaluated on a
-12-step scene.
+12-step scene. Its four runs differ only in seeds and load sources, so they share one trainer
+(train/learners.py keeps it) and its chunk is traced and compiled once.
 """
 
 import json
@@ -48,7 +49,7 @@ def tiny_plan(tmp_path_factory):
                      # Table V's protocol (random starts) on the short scene, at the suite's episodes
                      {"table": "V", "algorithm": "pose_flat_open", "stage": "a", "scenes": [str(tmp / "short.yaml")],
                       "episodes": EPISODES}]},
-        {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}", "freeze=[pose]"],
+        {"name": "second", "config": str(tmp / "tiny.yaml"), "overrides": ["load={pose: '{first}/a'}"],
          "results": [{"table": "VII", "algorithm": "pose_image", "reference": "first/a", "note": "pose from first"},
                      {"table": "VI", "algorithm": "resnet18", "reference": "first/a"},
                      {"table": "IV", "algorithm": "non_separated", "reference": "first"}]},

@@ -1219,3 +1219,34 @@ def test_laser_and_rgb_modalities_train_round_trip(tmp_path):
     policy = checkpoint_policy(tmp_path / "run")
     assert {"laser", "rgb"} <= set(policy.obs_keys)
     assert policy.train_scenario == "flat_obstacle" and policy.run_name == "tiny"
+
+
+def test_runs_that_differ_only_outside_the_programs_share_one_trainer(tmp_path, monkeypatch):
+    """learners.make_trainer keeps trainers by the stage's program: another name, load source or
+    selection (a plan's seeds and rows) reuses the trainer, its traced and compiled chunk;
+    any other key (here the learning rate) builds a new one, and so does keep=False (the
+    benchmark). (Building is stubbed: the test is about which stages share; the tiny plan of
+    test_reproduce.py trains four runs on one kept trainer.)"""
+    from types import SimpleNamespace
+    from typing import NamedTuple
+
+    from terranav_jax.train import learners
+
+    class Built(NamedTuple):
+        stage: object
+        chunk: object
+
+    monkeypatch.setattr(learners, "_KEPT", type(learners._KEPT)())
+    monkeypatch.setattr(learners, "_build", lambda stage, *a: Built(stage, SimpleNamespace()))
+    stages = [{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "eval_episodes": 5}, {"name": "c", "lr": 5e-4},
+              {"name": "d", "freeze": ["pose"], "load": {"pose": "a"}}]
+    cfg = tiny_config(tmp_path, stages=stages)
+    a, b, c, d = (learners.make_trainer(st, net_config(cfg, st)) for st in cfg.stages)
+    assert a.chunk is b.chunk and b.stage is cfg.stages[1]  # shared, carrying the stage it was asked for
+    assert len({id(t.chunk) for t in (a, c, d)}) == 3
+    assert learners.make_trainer(cfg.stages[0], net_config(cfg, cfg.stages[0]), keep=False).chunk is not a.chunk
+    for st in cfg.stages:  # at most KEEP kept, the oldest dropped first
+        learners.make_trainer(dataclasses.replace(st, learner=dataclasses.replace(st.learner, gamma=0.5)),
+                              net_config(cfg, st))
+    assert len(learners._KEPT) == learners.KEEP
+    assert learners.make_trainer(cfg.stages[0], net_config(cfg, cfg.stages[0])).chunk is not a.chunk
