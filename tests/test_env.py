@@ -181,6 +181,69 @@ def test_overturn_penalty_is_off_by_default_and_booked_under_rp():
     assert float(R.add_overturn_penalty(no_rp, terms2, tot, jnp.bool_(True))[1]) == float(tot)
 
 
+
+def _pits(*rows):
+    """World.features with the given pit rows (x, y, radius, depth, aspect, active)."""
+    f = np.zeros((4, 3, 6), np.float32)
+    f[..., 4] = 1.0
+    for i, r in enumerate(rows):
+        f[R.PITS_ROW, i] = r
+    return jnp.asarray(f)
+
+
+def test_pit_distance_is_the_distance_to_the_nearest_active_rim():
+    f = _pits((0.0, 0.0, 1.0, 0.6, 1.0, 1.0), (6.0, 0.0, 1.5, 0.6, 1.0, 1.0), (2.5, 0.0, 1.0, 0.6, 1.0, 0.0))
+    assert float(R.pit_distance(f, jnp.array([3.0, 0.0]))) == pytest.approx(1.5)  # the inactive pit at 2.5 is no pit
+    assert float(R.pit_distance(f, jnp.array([0.0, 2.5]))) == pytest.approx(1.5)
+    assert float(R.pit_distance(f, jnp.array([6.2, 0.3]))) == 0.0  # inside
+    # an ellipse of semi-axes 2 (x) and 0.5 (y): exact along its minor axis, a lower bound along its major one
+    e = _pits((0.0, 0.0, 1.0, 0.6, 2.0, 1.0))
+    assert float(R.pit_distance(e, jnp.array([0.0, 1.5]))) == pytest.approx(1.0)
+    assert 0.0 < float(R.pit_distance(e, jnp.array([3.0, 0.0]))) <= 1.0
+    assert float(R.pit_distance(_pits(), jnp.array([0.0, 0.0]))) >= 1e3  # no pits: out of reach
+
+
+def test_pit_shaping_is_off_by_default_and_booked_under_obs():
+    args = (jnp.float32(3.0), jnp.float32(3.0), jnp.float32(9.0), jnp.float32(0.0), jnp.float32(0.0))
+    paper = R.RewardConfig(terms=R.PRESETS["R"])
+    terms, total = R.reward_terms(paper, *args)
+    assert R.add_pit_shaping(paper, terms, total, jnp.float32(0.5)) == (terms, total)  # eqs. 6-16 only
+    shaped = R.RewardConfig(terms=R.PRESETS["R"], r_pit=2.0, pit_far=3.0)
+    t2, total2 = R.add_pit_shaping(shaped, terms, total, jnp.float32(1.0))
+    assert float(t2["obs"]) == pytest.approx(float(terms["obs"]) - 2.0 * np.exp(2.0) / 3.0)
+    assert float(total2) == pytest.approx(float(total) - 2.0 * np.exp(2.0) / 3.0)
+    assert float(R.add_pit_shaping(shaped, terms, total, jnp.float32(3.0))[1]) == float(total)  # beyond pit_far
+    no_obs = R.RewardConfig(terms=R.PRESETS["R3"], r_pit=2.0)  # only where the obs term is on
+    terms3, tot3 = R.reward_terms(no_obs, *args)
+    assert float(R.add_pit_shaping(no_obs, terms3, tot3, jnp.float32(0.0))[1]) == float(tot3)
+
+
+
+def test_env_adds_the_pit_shaping_to_its_obs_term(rugged_env):
+    """A step 1 m from a pit's rim: the obs term is eq. 11 of the step's d_obs plus the shaping
+    of the step's pit distance (one compile of a pose-only env)."""
+    from terranav_jax.env import EnvConfig
+    from terranav_jax.env.world import height_at
+
+    cfg = R.RewardConfig(r_pit=1.0, pit_far=3.0)
+    env = make_env("rugged_obstacle", config=dataclasses.replace(rugged_env.config, reward=cfg))
+    state = env.reset(jax.random.PRNGKey(0))
+    world = state.info["world"]
+    pits = np.asarray(world.features[R.PITS_ROW])
+    x, y, radius = pits[np.argmax(pits[:, 5])][:3]
+    assert pits[:, 5].max() > 0.5, "rugged_obstacle's world 0 has a pit"
+    px, py = x + radius + 1.2, y  # facing +x, away from the pit
+    qpos = state.data.qpos.at[:3].set(jnp.array([px, py, float(height_at(world.hf, px, py)) + 0.26]))
+    qpos = qpos.at[3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+    state = state.replace(data=state.data.replace(qpos=qpos))
+    new = jax.jit(env.transition)(state, jnp.array([0.5, 0.0], jnp.float32))
+    d_pit = R.pit_distance(world.features, new.data.qpos[:2])
+    assert 0.5 < float(d_pit) < 3.0
+    expected = R.r_obs(new.metrics["d_obs"]) - np.exp(3.0 - float(d_pit)) / 3.0
+    assert float(new.metrics["r_obs"]) == pytest.approx(float(expected), rel=1e-5)
+    assert EnvConfig().reward.r_pit == 0.0  # off by default
+
+
 # ---------------------------------------------------------------- terminations
 def test_goal_reached_terminates_with_success(flat_env, flat_step):
     state = flat_env.reset(jax.random.PRNGKey(5))

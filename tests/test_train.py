@@ -820,6 +820,14 @@ def test_loaded_encoder_needs_its_sensor_settings():
         load_config(cur, ["stages.3.sensors.depth.noise_std=0.1"], check_sources=False)
 
 
+def test_pit_shaping_reaches_the_stage_env_and_is_off_by_default():
+    from terranav_jax.train.dqn import stage_env_config
+
+    assert stage_env_config(load_config(STAGE1).stages[0]).reward.r_pit == 0.0  # the paper's reward
+    cfg = load_config(STAGE1, ["r_pit=1.5", "pit_far=2.5"])
+    reward = stage_env_config(cfg.stages[0]).reward
+    assert (reward.r_pit, reward.pit_far) == (1.5, 2.5)
+
 def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
     from terranav_jax.train.dqn import stage_env_config
 
@@ -918,6 +926,10 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["n_step=0"])
     with pytest.raises(ConfigError, match=r"r_overturn: a penalty, must be <= 0"):
         load_config(STAGE1, ["r_overturn=50"])
+    with pytest.raises(ConfigError, match=r"r_pit: a scale, must be >= 0"):
+        load_config(STAGE1, ["r_pit=-1"])
+    with pytest.raises(ConfigError, match=r"pit_far: metres in \(0, 10\]"):
+        load_config(STAGE1, ["pit_far=0"])
     with pytest.raises(ConfigError, match=r"restarts: must be >= 1"):
         load_config(STAGE1, ["restarts=0"])
     with pytest.raises(ConfigError, match=r"concurrent_restarts: must be >= 1, got 0"):

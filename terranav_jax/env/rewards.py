@@ -10,6 +10,7 @@ import dataclasses
 
 import jax.numpy as jnp
 
+PITS_ROW = 2  # World.features rows: slopes, boulders, pits, ponds (terrain.py)
 TERMS = ("dis", "target", "obs", "col", "rp")
 PRESETS = {
     "R1": ("dis", "target"),
@@ -38,6 +39,14 @@ class RewardConfig:
     # paper's R3 / R penalise tilt only (eqs. 13-15), so ending in a pit costs the agent no
     # more than the ~25 reward of the next 10 steps it forgoes at gamma = 0.9 (see README).
     r_overturn: float = 0.0
+    # Our addition, off by default (0 = the paper's reward): shaping away from pits, which the
+    # d_obs band cannot see (a pit's walls lie below the camera's horizon until a wheel is over
+    # the rim), so eq. 11 pushes the agent off solids and boulders and nothing off pits.
+    # -r_pit * e^(pit_far - d_pit) / obs_mu while d_pit < pit_far, d_pit the distance from the
+    # chassis centre to the nearest pit's rim (0 inside); booked under the obs term, only where
+    # that term is on. `pit_distance` reads it from the world, like the reward's goal distance.
+    r_pit: float = 0.0
+    pit_far: float = 3.0
 
     def __post_init__(self):
         unknown = set(self.terms) - set(TERMS)
@@ -85,6 +94,27 @@ def reward_terms(cfg: RewardConfig, d_now, d_prev, d_obs, roll_deg, pitch_deg):
     }
     values = {k: (v if k in cfg.terms else jnp.zeros_like(v)) for k, v in values.items()}
     return values, sum(values.values())
+
+
+def pit_distance(features, xy):
+    """Distance (m) from `xy` to the rim of the nearest active pit of `World.features` (0
+    inside one; 1e3 without pits). A pit is the ellipse of semi-axes radius * aspect along x and
+    radius / aspect along y (terrain._feature_patch); the distance is the lower bound
+    (rho - radius) * min(aspect, 1 / aspect), rho the aspect-normalised distance to its centre:
+    exact for round pits."""
+    x, y, radius, _depth, aspect, active = (features[PITS_ROW, :, i] for i in range(6))
+    rho = jnp.sqrt(((xy[0] - x) / aspect) ** 2 + ((xy[1] - y) * aspect) ** 2)
+    d = jnp.maximum(rho - radius, 0.0) * jnp.minimum(aspect, 1.0 / aspect)
+    return jnp.min(jnp.where(active > 0.5, d, 1e3))
+
+
+def add_pit_shaping(cfg: RewardConfig, terms: dict, reward, d_pit):
+    """cfg.r_pit's shaping (see RewardConfig), added to the obs term where that term is on.
+    With r_pit = 0 (the paper) terms and reward pass through."""
+    if not cfg.r_pit or "obs" not in cfg.terms:
+        return terms, reward
+    shaping = jnp.where(d_pit < cfg.pit_far, -cfg.r_pit * jnp.exp(cfg.pit_far - d_pit) / cfg.obs_mu, 0.0)
+    return dict(terms, obs=terms["obs"] + shaping), reward + shaping
 
 
 def add_overturn_penalty(cfg: RewardConfig, terms: dict, reward, overturn):

@@ -23,7 +23,7 @@ from mujoco import mjx
 
 from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
-from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, reward_terms
+from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, add_pit_shaping, pit_distance, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
 from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, to_params
 from terranav_jax.env.terrain import World, generate
@@ -313,6 +313,8 @@ class UGVEnv:
         rcfg = self.config.reward
         roll_deg, pitch_deg = jnp.rad2deg(frame["roll"]), jnp.rad2deg(frame["pitch"])
         terms, reward = reward_terms(rcfg, frame["dist"], info["prev_dist"], frame["d_obs"], roll_deg, pitch_deg)
+        if rcfg.r_pit:  # 0 unless configured
+            terms, reward = add_pit_shaping(rcfg, terms, reward, pit_distance(world.features, frame["pos"][:2]))
         reward = jnp.where(blowup, 0.0, reward).astype(jnp.float32)
 
         strike = self._chassis_strike(world, frame["pos"], frame["rot"])

@@ -169,7 +169,8 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
     """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
     (sized by the stage's resolved `sensors`, i.e. for its network; see resolve.resolve_sensors)."""
     task = stage.task
-    reward = RewardConfig(terms=REWARD_PRESETS[task.reward], r_goal=task.r_goal, r_overturn=task.r_overturn)
+    reward = RewardConfig(terms=REWARD_PRESETS[task.reward], r_goal=task.r_goal, r_overturn=task.r_overturn,
+                          r_pit=task.r_pit, pit_far=task.pit_far)
     sensed = tuple(m for m in stage.task.modalities if m != "pose")
     sensors = None
     if sensed:

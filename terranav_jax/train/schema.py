@@ -48,6 +48,8 @@ class TaskConfig:
     reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
+    r_pit: float = 0.0  # scale of the shaping away from pits (0 = the paper's reward; RewardConfig)
+    pit_far: float = 3.0  # the pit shaping acts within this distance (m) of a pit's rim
     wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
     lattice_reading: str = "fastest_first"  # or "simultaneous", Algorithm 1 as written (actions.py)
     goal_range: float = 0.0  # the pose observation's goal distance reads at most this (m); 0 = unlimited
@@ -59,6 +61,10 @@ class TaskConfig:
                               f"got {list(self.modalities)}")
         if self.r_overturn > 0:
             raise ConfigError(f"{p}.r_overturn: a penalty, must be <= 0, got {self.r_overturn}")
+        if self.r_pit < 0:
+            raise ConfigError(f"{p}.r_pit: a scale, must be >= 0, got {self.r_pit}")
+        if not 0.0 < self.pit_far <= 10.0:
+            raise ConfigError(f"{p}.pit_far: metres in (0, 10], got {self.pit_far}")
         _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "closest"))
         if not 0.0 <= self.goal_range <= 1e3:
             raise ConfigError(f"{p}.goal_range: metres in [0, 1000] (0 = unlimited), got {self.goal_range}")
