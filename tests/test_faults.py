@@ -281,17 +281,17 @@ def test_malformed_scenario_yaml_and_evaluate_options_are_one_line(tmp_path, cap
 
 
 # ---------------------------------------------------------------- fresh processes, kills, a full disk
+# A full disk for the CLI's process: writes past the limit fail with EFBIG (SIGXFSZ ignored). Set in a
+# launcher that then execs the CLI, not in a preexec_fn: that would fork the multithreaded JAX process.
+_LIMITED = ("import os, resource, signal, sys; n = int(sys.argv[1]); signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (n, n)); os.execv(sys.executable, [sys.executable, *sys.argv[2:]])")
+
+
 def _cli(run_args, cwd, timeout=300, limit_bytes=None):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=jax.config.jax_compilation_cache_dir)
-    pre = None
-    if limit_bytes is not None:
-        import resource
-
-        def pre():  # a full disk for this process: writes past limit_bytes fail with EFBIG
-            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-            resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
-    return subprocess.Popen([sys.executable, "-m", "terranav_jax.train", "--no-progress", *run_args], cwd=cwd, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=pre)
+    launch = [sys.executable] if limit_bytes is None else [sys.executable, "-c", _LIMITED, str(int(limit_bytes))]
+    return subprocess.Popen([*launch, "-m", "terranav_jax.train", "--no-progress", *run_args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def _config_file(tmp_path, **changes) -> Path:
