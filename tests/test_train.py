@@ -21,7 +21,7 @@ import pytest
 
 from terranav_jax.train import checkpoint as ckpt_lib
 from terranav_jax.train.config import CONFIG_DIR, ConfigError, build_config, load_config
-from terranav_jax.train.resolve import net_config
+from terranav_jax.train.resolve import net_config, resolve_sensors
 from terranav_jax.train.dqn import make_train
 from terranav_jax.metrics import episode_metrics
 from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy
@@ -818,6 +818,25 @@ def test_loaded_encoder_needs_its_sensor_settings():
     assert both.stages[3].sensors["points"]["frame"] == "heading"
     with pytest.raises(ConfigError, match=r"load\.image: .* sensors\.depth settings \(noise_std"):
         load_config(cur, ["stages.3.sensors.depth.noise_std=0.1"], check_sources=False)
+
+
+def test_sensor_sizes_follow_the_network_and_a_different_one_is_a_config_error():
+    """The replay and the encoders are sized by the network: the sensors follow net.num_points /
+    image_size when unset, and an explicit size that differs is one line naming the key."""
+    from terranav_jax.train.dqn import replay_row
+
+    cur = CONFIG_DIR / "curriculum.yaml"
+    with pytest.raises(ConfigError, match=r"stages\[2\]\(stage3_point\)\.sensors\.points\.n_points: 128, but the "
+                                          r"network reads net\.num_points = 64"):
+        load_config(cur, ["stages.2.sensors.points.n_points=128"], check_sources=False)
+    with pytest.raises(ConfigError, match=r"stages\[1\]\(stage2_image\)\.sensors\.depth\.width: 64, but the network "
+                                          r"reads net\.image_size = \(50, 50\)"):
+        load_config(cur, ["stages.1.sensors.depth.width=64"], check_sources=False)
+    cfg = load_config(cur, ["stages.2.net.num_points=128", "stages.3.net.num_points=128"], check_sources=False)
+    for st in cfg.stages[2:]:
+        assert resolve_sensors(cfg, st)["points"]["n_points"] == 128
+        row, _ = replay_row(net_config(cfg, st), frozen=())
+        chex.assert_shape(row["point"], (128, 3))
 
 
 def test_pit_shaping_reaches_the_stage_env_and_is_off_by_default():

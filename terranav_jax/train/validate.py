@@ -145,6 +145,27 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                     _check_source(f"{p}.transfer.load.{m}", m, cfg, st, *found)
         if len(set(task.modalities) - {"pose"}) > 0:
             sensor_config(tuple(m for m in task.modalities if m != "pose"), st.sensors)
+            _check_sensor_sizes(p, cfg, st, net_cfg)
+
+
+def _check_sensor_sizes(p: str, cfg: RunConfig, st: StageConfig, net_cfg) -> None:
+    """The env's sensors must give the network's input sizes (the replay and the encoders are
+    sized by the network): an explicit `sensors` size that differs from the net's is an error;
+    the sensors follow the net when left unset (resolve.resolve_sensors)."""
+    sensed = tuple(m for m in st.task.modalities if m in SENSOR_OF)
+    sensors = sensor_config(sensed, resolve_sensors(cfg, st))
+    wanted = {"image": ("depth", {"height": net_cfg.image_size[0], "width": net_cfg.image_size[1]}, "image_size"),
+              "rgb": ("rgb", {"height": net_cfg.image_size[0], "width": net_cfg.image_size[1]}, "image_size"),
+              "point": ("points", {"n_points": net_cfg.num_points}, "num_points"),
+              "laser": ("laser", {"n_beams": net_cfg.num_beams}, "num_beams")}
+    for m in sensed:
+        name, sizes, net_key = wanted[m]
+        for k, v in sizes.items():
+            got = getattr(getattr(sensors, name), k)
+            if got != v:
+                raise ConfigError(f"{p}.sensors.{name}.{k}: {got}, but the network reads net.{net_key} = "
+                                  f"{getattr(net_cfg, net_key)!r}; set net.{net_key} and leave sensors.{name}.{k} "
+                                  f"unset (the sensors follow the network) or equal to it")
 
 
 def _physical_memory() -> int:
