@@ -4,12 +4,14 @@
         [--seed S] [--json out.json] [--protocol random|fixed_seed|centreline]
         [--stage NAME] [--policy greedy|random|straight] [--reward R1|R2|R3|R]
         [--set key=value ...] [--trajectories K] [--video out.gif|out.mp4 [--video-episode I]]
+        [--mirror]
 
 ``--checkpoint`` is a run folder (``runs/<name>-<timestamp>/``; its last stage with a
 checkpoint, or ``--stage``) or one stage folder (``runs/<run>/<stage>``). Without a
 checkpoint, ``--policy random`` (uniform over the lattice actions) or ``--policy straight``
 (drive at the goal bearing: the action whose w is closest to ``clip(1.5 * theta, -1, 1)``,
-theta the goal bearing in the vehicle frame) evaluate through the same pipeline.
+theta the goal bearing in the vehicle frame) evaluate through the same pipeline. ``--mirror``
+acts on Q averaged with the left-right mirrored world's (``terranav_jax.mirror``; our addition).
 
 Evaluation: the project's one rollout (``terranav_jax.rollout``): the N episode keys run as a
 queue over a fixed number of env slots (``env.reset`` / ``env.transition`` with
@@ -239,7 +241,8 @@ def evaluate(scenario, policy: Policy, episodes: int, seed: int | None = None, p
     meta = {
         "scenario": sc.name, "scenario_file": scenario_file, "overrides": dict(overrides or {}),
         "protocol": protocol, "seed": int(seed), "seed_drawn": seed_drawn, "episodes": int(episodes),
-        "policy": policy.name, "variant": policy.variant, "checkpoint": policy.checkpoint, "stage": policy.stage,
+        "policy": policy.name, "mirror": bool(policy.mirror), "variant": policy.variant,
+        "checkpoint": policy.checkpoint, "stage": policy.stage,
         "run_name": policy.run_name, "train_scenario": policy.train_scenario,
         "modalities": list(policy.modalities), "reward_terms": list(env.config.reward.terms),
         "r_goal": float(env.config.reward.r_goal), "control_dt": float(env.config.control_dt),
@@ -304,6 +307,8 @@ def main(argv=None) -> int:
     p.add_argument("--stuck-progress", type=float, default=STUCK_PROGRESS,
                    help="metres toward the goal that count as progress (default %(default)s)")
     p.add_argument("--stop-stuck", action="store_true", help="end a stuck episode there, as a failure")
+    p.add_argument("--mirror", action="store_true", help="act on Q averaged with the mirrored world's "
+                   "(left-right symmetric; twice the network's forward pass)")
     p.add_argument("--video", metavar="OUT", help="render one episode with MuJoCo's renderer to OUT (.gif, or "
                    ".mp4 with the video extra), every control step, in real time")
     p.add_argument("--video-episode", type=int, default=0, metavar="I", help="the episode --video renders "
@@ -337,6 +342,13 @@ def main(argv=None) -> int:
                             f"name the JSON file something else (e.g. {Path(args.json).with_suffix('.json')})")
         enable_compilation_cache()
         env = make_eval_env(args.scenario, policy, args.protocol, overrides)
+        if args.mirror:
+            from terranav_jax.mirror import mirrored
+
+            try:
+                policy = mirrored(policy, env.actions)
+            except ValueError as e:
+                raise EvalError(f"--mirror: {e}") from None
         result = evaluate(args.scenario, policy, args.episodes, args.seed, args.protocol, overrides,
                           keep=args.trajectories, env=env, verbose=True, stuck_window=args.stuck_window,
                           stuck_progress=args.stuck_progress, stop_stuck=args.stop_stuck)
@@ -344,7 +356,8 @@ def main(argv=None) -> int:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
     m = result.meta
-    print(f"{m['variant']} on {m['scenario']}: {m['episodes']} episodes, protocol {m['protocol']}, seed {m['seed']}"
+    print(f"{m['variant']}{' (mirrored)' if m['mirror'] else ''} on {m['scenario']}: {m['episodes']} episodes, "
+          f"protocol {m['protocol']}, seed {m['seed']}"
           + (" (drawn at random)" if m["seed_drawn"] else ""))
     print(format_metrics(result.metrics))
     if args.json:

@@ -45,6 +45,7 @@ class Policy:
     net: dict | None = None  # the NetConfig as a dict (greedy only)
     run_name: str | None = None  # the training run's config `name` (greedy only)
     train_scenario: str | None = None  # the scenario the stage trained on (greedy only)
+    mirror: bool = False  # Q averaged with the mirrored world's (terranav_jax.mirror.mirrored)
 
 
 def _random_q(params, obs, key, actions):
