@@ -62,7 +62,8 @@ from terranav_jax import metrics as M
 from terranav_jax.compilation_cache import enable_compilation_cache
 from terranav_jax.metrics import STUCK_PROGRESS, STUCK_WINDOW
 from terranav_jax.policies import (  # noqa: F401  (re-exported: the evaluation API)
-    POLICIES, REWARDS, EvalError, Policy, baseline_policy, checkpoint_policy, env_config_for, variant_name, variant_of)
+    POLICIES, REWARDS, EvalError, Policy, baseline_policy, checkpoint_policy, env_config_for,
+    later_stages_without_checkpoint, variant_name, variant_of)
 
 PROTOCOLS = ("random", "fixed_seed", "centreline")
 KEEP_TRAJECTORIES = 4
@@ -332,6 +333,11 @@ def main(argv=None) -> int:
             if not args.checkpoint:
                 raise EvalError("--policy greedy needs --checkpoint RUN")
             policy = checkpoint_policy(args.checkpoint, args.stage, args.reward)
+            skipped = later_stages_without_checkpoint(args.checkpoint, policy.stage) if args.stage is None else []
+            if skipped:
+                print(f"evaluate: note: evaluating stage {policy.stage!r} of {args.checkpoint}, its last stage with "
+                      f"a checkpoint ({', '.join(skipped)} {'has' if len(skipped) == 1 else 'have'} none)",
+                      file=sys.stderr)
         else:
             if args.checkpoint:
                 raise EvalError(f"--policy {policy_name} takes no --checkpoint")
@@ -356,7 +362,8 @@ def main(argv=None) -> int:
         print(f"evaluate: error: {e}", file=sys.stderr)
         return 2
     m = result.meta
-    print(f"{m['variant']}{' (mirrored)' if m['mirror'] else ''} on {m['scenario']}: {m['episodes']} episodes, "
+    stage = f" ({m['stage']})" if m["stage"] else ""
+    print(f"{m['variant']}{stage}{' (mirrored)' if m['mirror'] else ''} on {m['scenario']}: {m['episodes']} episodes, "
           f"protocol {m['protocol']}, seed {m['seed']}"
           + (" (drawn at random)" if m["seed_drawn"] else ""))
     print(format_metrics(result.metrics))

@@ -145,6 +145,20 @@ def find_stage(checkpoint: str | os.PathLike, stage: str | None):
     return cfg, cfg.stages[names.index(name)], run_dir / name
 
 
+def later_stages_without_checkpoint(checkpoint, stage: str) -> list[str]:
+    """The stages after `stage` in a run folder's config that have no checkpoint: what a run
+    folder's default (its last stage with a checkpoint) passed over. [] for a stage folder."""
+    path = Path(checkpoint)
+    if (path / "checkpoints").is_dir() or not (path / "config.yaml").exists():
+        return []
+    cfg, _, _ = find_stage(path, stage)
+    from terranav_jax.train.rundir import open_run
+
+    run = open_run(path)
+    names = [s.name for s in cfg.stages]
+    return [n for n in names[names.index(stage) + 1:] if not run.stage(n).has_checkpoint]
+
+
 def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None = None,
                       r_goal: float | None = None) -> Policy:
     """The greedy policy of a trained stage: its network, parameters and env config.

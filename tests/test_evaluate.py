@@ -165,7 +165,8 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
     run = tmp_path / "run"
     (run / "s1").mkdir(parents=True)
     (run / "config.yaml").write_text(yaml.safe_dump({"net_preset": "cpu", "stages": [
-        {"name": "s1", "task": {"scenario": "flat_open", "modalities": ["pose"], "reward": "R1", "r_goal": 500.0}}]}))
+        {"name": "s1", "task": {"scenario": "flat_open", "modalities": ["pose"], "reward": "R1", "r_goal": 500.0}},
+        {"name": "s2", "task": {"scenario": "flat_obstacle", "modalities": ["pose"], "reward": "R2"}}]}))
     cfg = get_preset("cpu", modalities=("pose",))
     params = init_params(cfg, jax.random.PRNGKey(0))
     ck = StageCheckpointer(run / "s1")
@@ -183,6 +184,9 @@ def test_greedy_policy_from_a_trainer_checkpoint(tmp_path):
         chex.assert_shape(q, (3, cfg.num_actions))
     with pytest.raises(E.EvalError, match="not a stage"):
         E.checkpoint_policy(run, stage="s9")
+    # s2 has no checkpoint: the run folder's default passes over it, and says so (evaluate's note)
+    assert E.later_stages_without_checkpoint(run, "s1") == ["s2"]
+    assert E.later_stages_without_checkpoint(run / "s1", "s1") == []
     # exported as a model folder: the same policy, without the training state
     from terranav_jax.train.export import ExportError, export_model, main as export_main
 
