@@ -18,6 +18,13 @@ What the mirror does to each observation (`mirror_observation`):
 - points (..., N, 3) in the vehicle frame (x forward, y left): y changes sign; the mask stays;
 - laser (..., beams) at symmetric angles (`laser`: -fov/2 .. +fov/2): beam order reversed.
 An action (v, w) becomes (v, -w) (`mirror_permutation`).
+
+Training on mirrored transitions (`learner.mirror: p`, train/dqn.py): each sampled transition is
+replaced, with probability p, by its image (s, a, r, s') -> (mirror(s), mirror(a), r, mirror(s'))
+(`mirror_transitions`), which is a transition of the mirrored world with the same reward and
+ending. A frozen encoder's stored features cannot be reflected after the fact, so the actor
+encodes the mirrored newest frame as well and the replay keeps those features under
+`<module>~mirror` (`MIRROR_SUFFIX`); raw frames are reflected when sampled.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ import numpy as np
 
 # pose vector (d, theta, v, w): theta and w are signed about the vehicle's z
 POSE_SIGNS = (1.0, -1.0, 1.0, -1.0)
+MIRROR_SUFFIX = "~mirror"  # replay key of a frozen encoder's features of the mirrored frame
 
 
 def mirror_observation(obs: dict) -> dict:
@@ -52,6 +60,39 @@ def mirror_observation(obs: dict) -> dict:
         else:
             raise KeyError(f"mirror_observation: no mirror image known for observation {k!r}")
     return out
+
+
+def mirror_module_input(module: str, x):
+    """The mirror image of one network module's input (`nets.qnet.OBS_KEY` names its
+    observation), with or without batch and frame axes in front."""
+    from terranav_jax.nets.qnet import OBS_KEY
+
+    key = OBS_KEY[module]
+    return mirror_observation({key: x})[key]
+
+
+def mirror_transitions(batch: dict, key, prob: float, perm) -> dict:
+    """A replay batch ({'obs', 'next_obs', 'action', ...}, observations keyed by module) with
+    each transition replaced by its mirror image with probability `prob` (module docstring).
+    A module whose `<module>~mirror` twin is in the batch (a frozen encoder's features) takes
+    the twin; the others are reflected here. The twins leave the batch; reward, done and the
+    rest pass through. perm: `mirror_permutation` of the action table, as an array."""
+    import jax
+    import jax.numpy as jnp
+
+    flip = jax.random.uniform(key, batch["action"].shape) < prob
+
+    def view(obs):
+        out = {}
+        for m, x in obs.items():
+            if m.endswith(MIRROR_SUFFIX):
+                continue
+            image = obs[m + MIRROR_SUFFIX] if m + MIRROR_SUFFIX in obs else mirror_module_input(m, x)
+            out[m] = jnp.where(flip.reshape(flip.shape + (1,) * (x.ndim - 1)), image.astype(x.dtype), x)
+        return out
+
+    action = jnp.where(flip, jnp.asarray(perm)[batch["action"]], batch["action"])
+    return {**batch, "obs": view(batch["obs"]), "next_obs": view(batch["next_obs"]), "action": action}
 
 
 def mirror_permutation(actions) -> np.ndarray:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from terranav_jax.actions import lattice_actions
-from terranav_jax.mirror import mirror_observation, mirror_permutation, mirrored
+from terranav_jax.mirror import MIRROR_SUFFIX, mirror_observation, mirror_permutation, mirror_transitions, mirrored
 from terranav_jax.nets import QNetwork, get_preset
 from terranav_jax.policies import Policy
 from tests.test_nets import fake_params, random_obs
@@ -79,3 +79,54 @@ def test_the_mirrored_policy_is_mirror_equivariant_where_the_network_is_not():
     b, bm = greedy(params, obs, None, actions), greedy(params, mobs, None, actions)
     assert float(jnp.max(jnp.abs(bm[:, perm] - b))) > 1e-3
     chex.assert_trees_all_close(q, 0.5 * (b + bm[:, perm]), atol=1e-5)
+
+
+def replay_batch(b=64, seed=1):
+    """A replay batch as the learner samples it (observations keyed by module, raw frames)."""
+    rng = np.random.default_rng(seed)
+    obs = lambda: {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32),  # noqa: E731
+                   "image": jnp.asarray(rng.uniform(0.1, 10.0, (b, 4, 6, 5)), jnp.float32),
+                   "point": jnp.asarray(rng.normal(size=(b, 16, 3)), jnp.float32)}
+    return {"obs": obs(), "next_obs": obs(), "action": jnp.asarray(rng.integers(0, 27, b), jnp.int32),
+            "reward": jnp.asarray(rng.normal(size=b), jnp.float32), "done": jnp.asarray(rng.random(b) < 0.3)}
+
+
+def test_mirrored_transitions_reflect_the_same_transitions_in_obs_next_obs_and_action():
+    import jax
+
+    batch = replay_batch()
+    perm = mirror_permutation(lattice_actions())
+    key = jax.random.PRNGKey(0)
+    chex.assert_trees_all_close(mirror_transitions(batch, key, 0.0, perm), batch)  # p = 0: as sampled
+    every = mirror_transitions(batch, key, 1.0, perm)
+    for part in ("obs", "next_obs"):
+        np.testing.assert_array_equal(every[part]["pose"], mirror_observation({"pose": batch[part]["pose"]})["pose"])
+        np.testing.assert_array_equal(every[part]["image"], batch[part]["image"][..., ::-1])  # (B, frames, H, W)
+        np.testing.assert_array_equal(every[part]["point"][..., 1], -batch[part]["point"][..., 1])
+    np.testing.assert_array_equal(every["action"], perm[np.asarray(batch["action"])])
+    for k in ("reward", "done"):  # the mirrored world's transition has the same reward and ending
+        np.testing.assert_array_equal(every[k], batch[k])
+    half = mirror_transitions(batch, key, 0.5, perm)
+    flipped = np.asarray(half["obs"]["pose"][:, 0, 1] != batch["obs"]["pose"][:, 0, 1])
+    assert 0.2 < flipped.mean() < 0.8
+    for part in ("obs", "next_obs"):  # one draw per transition, shared by its parts
+        np.testing.assert_array_equal(np.asarray(half[part]["image"] != batch[part]["image"]).any((1, 2, 3)), flipped)
+    np.testing.assert_array_equal(np.asarray(half["action"]) != np.asarray(batch["action"]),
+                                  flipped & (perm[np.asarray(batch["action"])] != np.asarray(batch["action"])))
+
+
+def test_stored_mirror_features_replace_a_frozen_modules_features():
+    """A module with a `~mirror` twin (a frozen encoder's features of the mirrored frame) takes the
+    twin, whose key then leaves the batch; a raw module beside it is reflected."""
+    import jax
+
+    batch = replay_batch(b=8)
+    rng = np.random.default_rng(2)
+    for part in ("obs", "next_obs"):
+        feats = {k: jnp.asarray(rng.normal(size=(8, 4, 5)), jnp.float32) for k in ("image", "image" + MIRROR_SUFFIX)}
+        batch[part] = {**batch[part], **feats}
+    out = mirror_transitions(batch, jax.random.PRNGKey(0), 1.0, mirror_permutation(lattice_actions()))
+    for part in ("obs", "next_obs"):
+        assert set(out[part]) == {"pose", "image", "point"}
+        np.testing.assert_array_equal(out[part]["image"], batch[part]["image" + MIRROR_SUFFIX])
+        np.testing.assert_array_equal(out[part]["point"][..., 1], -batch[part]["point"][..., 1])

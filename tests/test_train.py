@@ -118,10 +118,11 @@ def test_n_step_target_discounts_by_gamma_to_the_n(tiny, tmp_path):
 
 @pytest.fixture(scope="module")
 def frozen_pose(tiny, tmp_path_factory):
-    """(config, trainer of its stage b): stage b loads stage a's pose module and freezes it."""
+    """(config, trainer of its stage b): stage b loads stage a's pose module and freezes it, and
+    learns from mirrored transitions half the time (so the suite compiles no other trainer for it)."""
     _, trainer = tiny
     cfg = tiny_config(tmp_path_factory.mktemp("frozen"),
-                      stages=[{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"]}])
+                      stages=[{"name": "a"}, {"name": "b", "load": {"pose": "a"}, "freeze": ["pose"], "mirror": 0.5}])
     stage = cfg.stages[1]
     return cfg, make_train(stage, net_config(cfg, stage), env=trainer.env)
 
@@ -187,6 +188,42 @@ def test_feature_path_q_values_equal_the_raw_path(frozen_pose):
                              trainer_b.net_cfg, env=trainer_b.env).loss_fn(full, target, {}, batch)
     loss_feat, _ = trainer_b.loss_fn({"policy": full["policy"]}, {"policy": target["policy"]},
                                      {"pose": full["pose"]}, feat_batch)
+    np.testing.assert_allclose(float(loss_feat), float(loss_raw), rtol=1e-5)
+
+
+def test_mirrored_transitions_learn_from_the_mirrored_frames_features(frozen_pose):
+    """learner.mirror: the actor also encodes each newest frame's mirror image with the frozen
+    encoder and the replay keeps those features; a batch mirrored from them gives the loss the
+    raw learner gives on the mirrored raw frames."""
+    from terranav_jax.mirror import MIRROR_SUFFIX, mirror_module_input, mirror_permutation, mirror_transitions
+
+    _, trainer_b = frozen_pose
+    net = trainer_b.net
+    state = trainer_b.init_state(jax.random.PRNGKey(5))
+    state, m = trainer_b.chunk(state)
+    assert np.isfinite(np.asarray(m["loss"])).any()  # it learnt, from mirrored batches among others
+    full = jax.device_get(state.full_params())
+    encode = lambda x: net.apply({"params": full}, "pose", x, method=type(net).encode)  # noqa: E731
+    _, row, _ = trainer_b.observe(state)
+    newest = state.env.env.obs["pose"][:, -1]
+    chex.assert_trees_all_close(row["pose" + MIRROR_SUFFIX], encode(mirror_module_input("pose", newest)),
+                                atol=1e-6, rtol=1e-6)
+    assert "pose" + MIRROR_SUFFIX in state.buffer.stacked  # rebuilt over the frame lags like the others
+    # the learner: features and their stored mirror twins give the loss of the mirrored raw frames
+    rng = np.random.default_rng(1)
+    b = 16
+    raw = {k: {"pose": jnp.asarray(rng.normal(size=(b, 4, 4)), jnp.float32)} for k in ("obs", "next_obs")}
+    batch = {**raw, "action": jnp.asarray(rng.integers(0, trainer_b.env.num_actions, b), jnp.int32),
+             "reward": jnp.asarray(rng.normal(size=b), jnp.float32), "done": jnp.asarray(rng.random(b) < 0.3)}
+    feats = {k: {"pose": encode(raw[k]["pose"]), "pose" + MIRROR_SUFFIX: encode(mirror_module_input("pose", raw[k]["pose"]))}
+             for k in ("obs", "next_obs")}
+    perm, key = mirror_permutation(trainer_b.env.actions), jax.random.PRNGKey(3)
+    target = {**full, "policy": jax.tree.map(lambda x: x * 0.9, full["policy"])}
+    raw_learner = make_train(dataclasses.replace(trainer_b.stage, transfer=dataclasses.replace(trainer_b.stage.transfer, freeze=())),
+                             trainer_b.net_cfg, env=trainer_b.env)
+    loss_raw, _ = raw_learner.loss_fn(full, target, {}, mirror_transitions(batch, key, 0.5, perm))
+    loss_feat, _ = trainer_b.loss_fn({"policy": full["policy"]}, {"policy": target["policy"]}, {"pose": full["pose"]},
+                                     mirror_transitions({**batch, **feats}, key, 0.5, perm))
     np.testing.assert_allclose(float(loss_feat), float(loss_raw), rtol=1e-5)
 
 
@@ -961,6 +998,10 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["screen_episodes=20", "select_best=false"])
     with pytest.raises(ConfigError, match=r"screen_episodes: a screen must be smaller than a validation"):
         load_config(STAGE1, ["select_best=true", "eval_every=50", "screen_episodes=100"])
+    with pytest.raises(ConfigError, match=r"mirror: must be in \[0, 1\]"):
+        load_config(STAGE1, ["mirror=1.5"])
+    with pytest.raises(ConfigError, match=r"learner.mirror: mirrored transitions need the replay learner"):
+        load_config(STAGE1, ["mirror=0.5", "algorithm=pqn"])
     with pytest.raises(ConfigError, match=r"screen_margin: must be in \[0, 1\]"):
         load_config(STAGE1, ["screen_margin=2"])
     with pytest.raises(ConfigError, match=r"screen_floor: must be in \[0, 1\]"):

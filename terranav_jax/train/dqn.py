@@ -26,6 +26,9 @@ Choices (paper III-A-1 and Table III; see also the README):
   modules. Trainable stacked encoders (pose, image) encode each distinct frame of a sample
   once: with n-step returns whose n divides the frame lags, the next observation's shared
   frames reuse the observation's features (`replay.frame_plan`).
+* Mirrored transitions (`mirror` = p > 0, our addition): each sampled transition is replaced
+  by its left-right mirror image with probability p (terranav_jax/mirror.py); frozen encoders
+  also encode the mirrored newest frame, and the replay keeps those features beside the others.
 * Target: y = r + gamma (1 - done) Q_target(s', a*), with a* = argmax Q_online(s') when
   `double_dqn` (else max Q_target). With `n_step` = n > 1: y = R_n + gamma^n (1 - done)
   Q_target(s_{t+n}, a*), R_n the discounted n-step return cut at the episode's end. Every
@@ -55,6 +58,7 @@ from flax import struct
 from terranav_jax.env import EnvConfig, REWARD_PRESETS, RewardConfig, UGVEnv, make_env
 from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
 from terranav_jax.env.vec import VecEnv, VecState
+from terranav_jax.mirror import MIRROR_SUFFIX, mirror_module_input, mirror_permutation, mirror_transitions
 from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, feature_shapes
 from terranav_jax.nets.qnet import OBS_KEY
 from terranav_jax.train import replay, sharding
@@ -89,10 +93,11 @@ def split_params(params: dict, frozen: tuple[str, ...]) -> tuple[dict, dict]:
     return ({k: v for k, v in params.items() if k not in frozen}, {k: v for k, v in params.items() if k in frozen})
 
 
-def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict, dict]:
+def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16", mirror: bool = False) -> tuple[dict, dict]:
     """(one row's arrays as ShapeDtypeStruct-like numpy zeros, storage dtypes) of the replay:
     per module, its features when frozen (float32), else its raw newest frame (pose float32,
-    the others in `buffer_dtype`). validate.validate sizes the buffer with it."""
+    the others in `buffer_dtype`); with `mirror`, also each frozen module's features of the
+    mirrored frame (`<module>~mirror`). validate.validate sizes the buffer with it."""
     import numpy as np
 
     raw = {"pose": (net_cfg.pose_dim,), "image": tuple(net_cfg.image_size), "point": (net_cfg.num_points, 3),
@@ -102,6 +107,8 @@ def replay_row(net_cfg: NetConfig, frozen, buffer_dtype="float16") -> tuple[dict
     for m in net_cfg.modalities:
         if m in frozen:
             row[m], dtypes[m] = np.zeros(feats[m][-1:], np.float32), jnp.float32
+            if mirror:
+                row[m + MIRROR_SUFFIX], dtypes[m + MIRROR_SUFFIX] = row[m], jnp.float32
         else:
             row[m], dtypes[m] = np.zeros(raw[m], np.float32), (jnp.float32 if m == "pose" else jnp.dtype(buffer_dtype))
     return row, dtypes
@@ -232,6 +239,10 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
     frozen = tuple(m for m in ("pose", "image", "point", "laser", "rgb", "policy") if m in stage.transfer.freeze)
     cached = tuple(m for m in modules if m in frozen)  # frozen encoders: features, not raw frames
     stacked = tuple(m for m in modules if m in STACKED)
+    mirror = stage.learner.mirror > 0  # mirrored transitions (the module docstring)
+    if mirror:
+        stacked += tuple(m + MIRROR_SUFFIX for m in cached if m in STACKED)
+        mirror_perm = jnp.asarray(mirror_permutation(env.actions))
     feat_shape = feature_shapes(net_cfg)
     lags = FRAME_LAGS
     rows = replay.capacity_rows(stage.replay.buffer_size, num_envs)
@@ -258,7 +269,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         if params is None:
             params = net.init(k_net, dummy_observation(net_cfg))["params"]
         trainable, frozen_params = split_params(params, frozen)
-        row, dtypes = replay_row(net_cfg, cached, stage.replay.buffer_dtype)
+        row, dtypes = replay_row(net_cfg, cached, stage.replay.buffer_dtype, mirror)
         features = {m: jnp.zeros((num_envs, HISTORY, feat_shape[m][-1]), jnp.float32) for m in cached if m in STACKED}
         return TrainState(
             params=trainable,
@@ -338,6 +349,8 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
                 continue
             f = encode(state.params, state.frozen, m, newest(obs, m))  # (N, F)
             row[m] = f
+            if mirror:
+                row[m + MIRROR_SUFFIX] = encode(state.params, state.frozen, m, mirror_module_input(m, newest(obs, m)))
             if m in STACKED:
                 history[m], feats[m] = push_features(history[m], f, step)
             else:
@@ -370,6 +383,9 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         keys = jax.random.split(k_learn, stage.learner.updates_per_iteration)
         batches = jax.vmap(lambda k: replay.sample(buffer, k, stage.learner.batch_size, lags, stage.learner.n_step,
                                                    stage.learner.gamma))(keys)
+        if mirror:  # (a key of its own, so that runs without it draw exactly as before)
+            k_flip = jax.random.split(jax.random.fold_in(k_learn, 1), stage.learner.updates_per_iteration)
+            batches = jax.vmap(lambda b, k: mirror_transitions(b, k, stage.learner.mirror, mirror_perm))(batches, k_flip)
         if batch_sharding is not None:  # data-parallel learning: each device takes a slice of
             batches = jax.lax.with_sharding_constraint(batches, batch_sharding)  # the batch
 

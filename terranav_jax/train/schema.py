@@ -146,6 +146,9 @@ class LearnerConfig:
     target_update: str = "period"  # 'period' (hard copy) or 'polyak'
     target_period: int = 50  # gradient steps between hard copies
     tau: float = 0.005  # Polyak rate per gradient step
+    # probability that a sampled transition is replaced by its left-right mirror image (the
+    # task's symmetry, terranav_jax/mirror.py; 0 = off, 0.5 = a symmetric data set; our addition)
+    mirror: float = 0.0
     # PQN only: a rollout of `rollout_length` iterations of every env, then `epochs` passes over
     # its rollout_length x num_envs transitions in `minibatches` gradient steps each, toward
     # lambda-returns with `td_lambda` (0: one-step targets, 1: Monte Carlo returns)
@@ -174,6 +177,7 @@ class LearnerConfig:
         if not 0.0 < self.tau <= 1.0:
             raise ConfigError(f"{p}.tau: must be in (0, 1], got {self.tau}")
         _within(f"{p}.td_lambda", self.td_lambda, 0.0, 1.0)
+        _within(f"{p}.mirror", self.mirror, 0.0, 1.0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -108,6 +108,8 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
         if sel.eval_every % col.chunk_iterations:
             raise ConfigError(f"{p}.selection.eval_every: must be a multiple of collection.chunk_iterations "
                               f"({col.chunk_iterations}), got {sel.eval_every}")
+        if learner.mirror > 0:
+            _check_mirror(p, st)
         if learner.algorithm == "pqn":  # no replay: the rollout is the data (train/pqn.py)
             _check_pqn(p, st)
         else:
@@ -195,11 +197,26 @@ def _check_replay(p: str, st, net_cfg, memory_limit_frac: float) -> None:
     from terranav_jax.train.dqn import replay_row
     from terranav_jax.train.replay import bytes_per_transition
 
-    need = bytes_per_transition(*replay_row(net_cfg, st.transfer.freeze, st.replay.buffer_dtype)) * rows * col.num_envs
+    need = bytes_per_transition(*replay_row(net_cfg, st.transfer.freeze, st.replay.buffer_dtype,
+                                            learner.mirror > 0)) * rows * col.num_envs
     total = _physical_memory()
     if total and need > memory_limit_frac * total:
         raise ConfigError(f"{p}.replay.buffer_size: {st.replay.buffer_size} transitions need {need / 2**30:.1f} "
                           f"GiB, more than {memory_limit_frac:.0%} of this machine's {total / 2**30:.1f} GiB")
+
+
+def _check_mirror(p: str, st) -> None:
+    """Mirrored transitions need the replay learner and an action set with every mirror image."""
+    from terranav_jax.actions import LatticeConfig, lattice_actions
+    from terranav_jax.mirror import mirror_permutation
+
+    if st.learner.algorithm != "dqn":
+        raise ConfigError(f"{p}.learner.mirror: mirrored transitions need the replay learner (algorithm: dqn), "
+                          f"got algorithm {st.learner.algorithm!r}")
+    try:
+        mirror_permutation(lattice_actions(LatticeConfig(reading=st.task.lattice_reading)))
+    except ValueError as e:
+        raise ConfigError(f"{p}.learner.mirror: {e} (task.lattice_reading {st.task.lattice_reading!r})") from None
 
 
 def _check_pqn(p: str, st) -> None:
