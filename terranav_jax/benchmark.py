@@ -169,7 +169,9 @@ def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = No
     from mujoco import rollout
 
     threads = threads or os.cpu_count() or 1
-    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), n))
+    # one jitted reset, on the host: an eager vmap would dispatch (and compile) every op of the
+    # reset on its own, ~700 small programs, 50 s even at n = 4
+    states = jax.device_get(jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n)))
     models, datas0 = [], []
     for i in range(n):
         m, d = env.to_mujoco(jax.tree.map(lambda a: a[i], states))
