@@ -25,8 +25,11 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # The suite runs on 2 pytest-xdist workers, one test file each at a time (pyproject.toml: a
 # compile uses one core, so two at once halve the wall time). The files that take longest
-# (their compiles) go first, so that no worker starts a long file near the end.
-LONGEST_FIRST = ("test_reproduce.py", "test_train.py", "test_sensors.py", "test_faults.py", "test_env.py", "test_pqn.py",
+# (their compiles) go first, so that no worker starts a long file near the end; the files that
+# train the tiny stage (tests/tiny.py) after test_train.py, whose first test compiles its chunk,
+# so that the other worker reads that chunk from the compilation cache instead of compiling it
+# at the same time (test_env.py and test_sensors.py, which do not train, go first there).
+LONGEST_FIRST = ("test_train.py", "test_env.py", "test_sensors.py", "test_faults.py", "test_reproduce.py", "test_pqn.py",
                  "test_benchmark.py", "test_sharding.py", "test_nets.py", "test_evaluate.py")
 
 
