@@ -1,6 +1,7 @@
 """Shared test set-up: JAX's persistent compilation cache, so MJX compiles once per machine, and
-XLA:CPU set to compile fast: the suite's time is compiles (an MJX step inside a loop takes 10-40 s
-to compile, and runs for milliseconds). LLVM's optimisation passes off saved ~30 % of each compile,
+XLA:CPU set to compile fast: an MJX step inside a loop takes 10-40 s to compile and runs for
+milliseconds (compiles are a third of the suite's time on an empty cache; most of the rest is
+tracing and lowering, which the cache does not save: docs/experiments.md). LLVM's optimisation passes off saved ~30 % of each compile,
 and XLA's elemental emitters instead of its newer fusion emitters ~30 % more (the tiny training
 chunk: 39 s -> 28 s). Every process of the suite (subprocess tests inherit the environment)
 compiles the same way, so bit-for-bit comparisons between them hold. `TERRANAV_TEST_XLA_OPT=1`

@@ -271,6 +271,38 @@ def test_goal_range_caps_the_observed_distance_only(flat_env):
     np.testing.assert_array_equal(np.asarray(near.obs["pose"][:, :, 1:]), np.asarray(plain.obs["pose"][:, :, 1:]))
 
 
+def test_equal_envs_trace_reset_and_transition_once(flat_env, monkeypatch):
+    """Envs of equal scenario and config are equal (and hash alike), and `reset` / `transition`
+    are traced once for all of them, whatever program or batch they appear in; another config
+    is another env, traced again. (goal_range 7.25: a config no other test traces.)"""
+    from terranav_jax.env.ugv_env import UGVEnv
+
+    config = dataclasses.replace(flat_env.config, goal_range=7.25)
+    a, b = make_env("flat_open", config=config), make_env("flat_open", config=config)
+    assert a is not b and a == b and hash(a) == hash(b) and a != flat_env
+    traces = {"reset": 0, "transition": 0}
+
+    def counted(name):
+        body = getattr(UGVEnv, f"_{name}")
+
+        def wrapper(self, *args):
+            traces[name] += 1
+            return body(self, *args)
+        return wrapper
+
+    for name in traces:
+        monkeypatch.setattr(UGVEnv, f"_{name}", counted(name))
+    keys = jax.random.split(jax.random.PRNGKey(0), N)
+    state = jax.eval_shape(a.reset, keys[0])
+    jax.eval_shape(jax.vmap(b.reset), keys)
+    jax.eval_shape(jax.vmap(b.step), jax.eval_shape(jax.vmap(a.reset), keys), jnp.zeros((N,), jnp.int32))
+    jax.eval_shape(a.transition, state, jnp.zeros((), jnp.int32))
+    assert traces == {"reset": 1, "transition": 1}
+    other = make_env("flat_open", config=dataclasses.replace(config, goal_range=7.5))
+    jax.eval_shape(other.reset, keys[0])
+    assert traces["reset"] == 2
+
+
 def test_scenes_without_relief_render_by_the_plane_with_the_same_observations(monkeypatch):
     """flat_open / flat_obstacle have no relief, so their cameras use the exact plane caster;
     rugged scenes keep the height-field caster. On flat_obstacle (depth camera, pillars ahead)

@@ -12,6 +12,7 @@ batched height field at no extra cost.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -188,10 +189,30 @@ class UGVEnv:
         """One episode's ScenarioParams of the scenario's first member (shapes, placeholders)."""
         return nominal_params(self.params) if isinstance(self.params, ScenarioSpace) else self.params
 
+    # ------------------------------------------------------------ identity
+    # Envs of equal scenario, config and sensors are the same env: `reset` and `transition` are
+    # traced once per process for all of them (the jitted functions at the end of this file take
+    # the env as a static argument), however many programs contain them (a trainer's init, chunk
+    # and evaluations, eval_shape of any). Tracing an MJX step takes seconds. (The compiled
+    # programs compute the same functions; their float rounding can differ from a program
+    # traced without the inner calls, as it does with any change to a program.)
+    def _identity(self):
+        return type(self), self.scenario, self.config, self.sensors
+
+    def __eq__(self, other):
+        return isinstance(other, UGVEnv) and self._identity() == other._identity()
+
+    def __hash__(self):
+        return hash(self._identity())
+
     def reset(self, key, params: ScenarioSpace | ScenarioParams | None = None) -> State:
         """A fresh episode of `key`: exactly the scene of a ScenarioParams, or one drawn from a
-        ScenarioSpace (default: the env's `params`)."""
-        params = self.params if params is None else params
+        ScenarioSpace (default: the env's `params`, kept as constants of the program)."""
+        if params is None or params is self.params:
+            return _reset_own(self, key)
+        return _reset_with(self, key, params)
+
+    def _reset(self, key, params) -> State:
         if isinstance(params, ScenarioSpace):  # a stream of its own: split(key) below stays the world's
             params = sample_params(jax.random.fold_in(key, SCENE_STREAM), params)
         k_world, k_next = jax.random.split(key)
@@ -296,6 +317,9 @@ class UGVEnv:
 
     def transition(self, state: State, action) -> State:
         """One control period without any reset."""
+        return _transition(self, state, action)
+
+    def _transition(self, state: State, action) -> State:
         info = state.info
         world: World = info["world"]
         cmd = self.command(action)
@@ -392,3 +416,19 @@ class UGVEnv:
             d.ctrl[:] = np.asarray(ctrl, np.float64)
             mujoco.mj_step(m, d)
         return np.asarray(integral)
+
+
+# The traced programs of UGVEnv (see "identity" above): static in the env, so one trace per equal env.
+@functools.partial(jax.jit, static_argnums=0)
+def _reset_own(env: UGVEnv, key) -> State:
+    return env._reset(key, env.params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _reset_with(env: UGVEnv, key, params) -> State:
+    return env._reset(key, params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _transition(env: UGVEnv, state: State, action) -> State:
+    return env._transition(state, action)

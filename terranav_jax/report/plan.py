@@ -26,6 +26,7 @@ before anything trains. Every error is one line naming the plan file and the key
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from pathlib import Path
 
@@ -251,12 +252,24 @@ def _narrow(plan: Plan, names) -> Plan:
 # ---------------------------------------------------------------- configs and budgets
 def row_config(plan: Plan, row: Row, seed: int):
     """The row's RunConfig at `seed` (its overrides filled in), checked like the train CLI's."""
-    from terranav_jax.train.config import ConfigError, load_config
+    from terranav_jax.train.config import ConfigError
 
+    path = Path(row.config)
     try:
-        return load_config(row.config, plan.overrides(row, seed), check_sources=False)
+        text = path.read_text() if path.is_file() else None
+        return _load_row_config(row.config, str(path.resolve()), text, tuple(plan.overrides(row, seed)))
     except ConfigError as e:
         raise PlanError(f"{plan.path}: rows.{row.name}: {e}") from None
+
+
+@functools.lru_cache(maxsize=256)
+def _load_row_config(path: str, resolved: str, text: str | None, overrides: tuple[str, ...]):
+    """load_config, once per config file text and overrides: one `reproduce` call asks for each
+    row's config hundreds of times (budgets, run states, results), and each load validates.
+    (Keyed by the file's text: an edited row file is read again; an edited base file is not.)"""
+    from terranav_jax.train.config import load_config
+
+    return load_config(path, list(overrides), check_sources=False)
 
 
 def stage_env_steps(stage) -> int:
