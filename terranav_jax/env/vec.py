@@ -61,8 +61,15 @@ class VecEnv:
         self.pool_capacity = 2 * self.resets_per_step
 
     # ------------------------------------------------------------ start
-    def _empty_pool(self, key) -> ResetPool:
+    def _fresh_shapes(self, key, n: int) -> State:
+        """Shapes of `_start` for n episodes: batched at resets_per_step only, the size the pool's
+        refill starts episodes at (vmap batches a traced reset once per size, in seconds);
+        another n only changes the leading axis."""
         shapes = jax.eval_shape(self._start, jax.random.split(key, self.resets_per_step))
+        return jax.tree.map(lambda s: jax.ShapeDtypeStruct((n,) + s.shape[1:], s.dtype), shapes)
+
+    def _empty_pool(self, key) -> ResetPool:
+        shapes = self._fresh_shapes(key, self.resets_per_step)
         cap = self.pool_capacity
         states = jax.tree.map(lambda s: jnp.zeros((cap,) + s.shape[1:], s.dtype), shapes)
         zero = jnp.zeros((), jnp.int32)
@@ -80,8 +87,7 @@ class VecEnv:
     def init(self, key) -> VecState:
         """Every env pending on a zero state: the first steps fill the batch from the pool."""
         k_env, k_pool = jax.random.split(key)
-        shapes = jax.eval_shape(self._start, jax.random.split(k_env, self.num_envs))
-        state = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+        state = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), self._fresh_shapes(k_env, self.num_envs))
         info = dict(state.info)
         info["params"] = jax.tree.map(lambda p: jnp.broadcast_to(p, (self.num_envs,) + jnp.shape(p)),
                                       self.env.nominal_params)
