@@ -25,9 +25,9 @@
 # Model selection (select_best): a greedy evaluation on 100 validation episodes every
 # `eval_every` iterations; the best one's parameters become the stage's result (the checkpoint
 # later stages load); the final evaluation runs on separate test episodes. Screens, in stages
-# 2-4: a 34-episode screen first (34 = the evaluation program's env slots for 100 episodes,
-# so a screen is one pass of the slots), and the validation only when the screen reaches
-# screen_floor and is within screen_margin of the best; the last parameters are always
+# 2-4: the validation's first 34 episodes first (34 = the evaluation program's env slots for
+# 100 episodes, so a screen is one pass of the slots), and the other 66 only when the screen
+# reaches screen_floor and is within screen_margin of the best; the last parameters are always
 # validated. A screen or validation stops as soon as its outcome is decided (stop_decided, on by
 # default: too few successes left possible to pass the screen or to reach the best), which keeps
 # the same parameters. Restarts: K runs from the same start with their own training keys; the
@@ -53,6 +53,7 @@ defaults:
     screen_episodes: 34         # a screen before each validation (see the header)
     screen_margin: 0.2          # validate when the screen is at least the best validation - 0.2
     screen_floor: 0.4           # ... and at least 0.4
+    screen_in_validation: true  # a screen is the validation's first 34 episodes: a validation runs the other 66
 stages:
   - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
     task: {scenario: flat_open, modalities: [pose], reward: R1, r_goal: 500}

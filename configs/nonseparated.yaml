@@ -1,14 +1,15 @@
 # Table IV baseline: no modal separation and no curriculum. Pose + Image + Point train together,
-# from scratch, on the hardest scene (rugged_obstacle, reward R). Same budget as stage 4.
+# from scratch (nothing loaded, nothing frozen), on rugged_obstacle (reward R) with stage 4's
+# learner, collection and selection, for the whole curriculum's budget: 2 restarts x 12,250
+# iterations x 32 envs = 784,000 env steps, at least the sum over configs/curriculum.yaml's stages (780,800).
+# (configs/reproduce.yaml's Table IV row is this on the archived curriculum: 12,000 iterations
+# against its 755,200.)
 #   python -m terranav_jax.train --config configs/nonseparated.yaml
 name: nonseparated
 seed: 0
 net_preset: cpu
 stages:
   - name: nonseparated
-    task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R, r_goal: 1000}
-    collection: {num_envs: 32, iterations: 3000, chunk_iterations: 250, checkpoint_every: 500}
-    learner: {batch_size: 32, updates_per_iteration: 2, learning_starts: 5000, target_period: 50,
-              reward_scale: 0.1}
-    replay: {buffer_size: 50000}
-    selection: {eval_episodes: 100, success_bar: 0.90}
+    base: curriculum.yaml#stage4_full   # the curriculum's stage 4, except:
+    transfer: {load: {}, freeze: []}
+    collection: {iterations: 12250}

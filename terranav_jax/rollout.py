@@ -12,7 +12,15 @@ jitted `lax.while_loop`; when an episode ends, its slot takes the next key (at m
 `resets_per_step` slots per step start an episode, in a `lax.cond` that costs nothing when
 none ends), so no slot steps a finished episode while others run, and the loop ends when
 all `n` episodes have ended. Episode i's outcome depends only on its key (each env of a
-vmapped batch steps on its own), so it is the same whichever slot runs it, whatever `slots`.
+vmapped batch steps on its own), so it is the same whichever slot runs it, whatever `slots`,
+and whichever episodes ran before it (`first`: a screen that is the start of a validation).
+
+One world per key: episodes start one reset at a time (`lax.map`, and a loop over the slots
+that start), not as a vmapped batch. XLA vectorises a batched reset's arithmetic by the batch's
+size, so a vmapped reset rounds a terrain's heights (and obstacle positions) differently in
+their last bits by how many episodes start together, and on rough terrain that changes where
+an episode goes (measured on rugged_obstacle: 14 of 40 episodes changed length when episodes
+14-39 ran apart from 0-13). One at a time, a key's world is the same bits every time.
 
 `n` is traced (at most `capacity`, the length of `keys`), so every evaluation of one env and
 network (a stage's screens, validations and tests) shares ONE compiled program.
@@ -72,8 +80,11 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
     T = int(max_steps if max_steps is not None else env.scenario.max_steps)
     R = int(max(1, min(S, resets_per_step or -(-S // 4))))
 
-    def start(keys, lanes, sparams):
-        return jax.vmap(lambda k, lane: env.reset(k, sparams.replace(lane=lane)))(keys, lanes)
+    def first_state(key, lane, sparams):
+        return env.reset(key, sparams.replace(lane=lane))
+
+    def start(keys, lanes, sparams):  # one reset at a time: see "One world per key" above
+        return jax.lax.map(lambda kl: first_state(kl[0], kl[1], sparams), (keys, lanes))
 
     def run(params, keys, lanes, n, sparams, pkey, stop_stuck=False, need=0):
         n = jnp.minimum(jnp.asarray(n, jnp.int32), E)
@@ -142,20 +153,25 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             new_ep = c["next_ep"] + rank
 
             def start_episodes(args):
-                states, r, traj, worlds, ref, since = args
-                idx = jnp.nonzero(take, size=R, fill_value=S)[0]
-                eps = jnp.where(idx < S, new_ep[jnp.minimum(idx, S - 1)], E)
-                safe = jnp.minimum(eps, E - 1)
-                fresh = start(keys[safe], lanes[safe], sparams)
-                states = jax.tree.map(lambda s, f: s.at[idx].set(f, mode="drop"), states, fresh)
-                r = dict(r)
-                r["start_distance"] = r["start_distance"].at[eps].set(fresh.metrics["distance_to_goal"], mode="drop")
-                k_at = jnp.where(eps < K, eps, K)
-                traj = traj.at[k_at, 0].set(fresh.data.qpos, mode="drop")
-                worlds = jax.tree.map(lambda w, f: w.at[k_at].set(f, mode="drop"), worlds, fresh.info["world"])
-                ref = ref.at[idx].set(fresh.metrics["distance_to_goal"], mode="drop")
-                since = since.at[idx].set(0, mode="drop")
-                return states, r, traj, worlds, ref, since
+                idx = jnp.nonzero(take, size=R, fill_value=S)[0]  # the n_take slots that start, first
+                eps = new_ep[jnp.minimum(idx, S - 1)]
+
+                def start_one(i, a):  # one reset at a time, as `start`
+                    states, r, traj, worlds, ref, since = a
+                    slot, e = idx[i], eps[i]
+                    fresh = first_state(keys[e], lanes[e], sparams)
+                    states = jax.tree.map(lambda s, f: s.at[slot].set(f), states, fresh)
+                    r = dict(r)
+                    r["start_distance"] = r["start_distance"].at[e].set(fresh.metrics["distance_to_goal"])
+                    if K:  # the kept episodes' first pose and world
+                        k_at = jnp.where(e < K, e, K)
+                        traj = traj.at[k_at, 0].set(fresh.data.qpos, mode="drop")
+                        worlds = jax.tree.map(lambda w, f: w.at[k_at].set(f, mode="drop"), worlds, fresh.info["world"])
+                    ref = ref.at[slot].set(fresh.metrics["distance_to_goal"])
+                    since = since.at[slot].set(0)
+                    return states, r, traj, worlds, ref, since
+
+                return jax.lax.fori_loop(0, n_take, start_one, args)
 
             states, r, traj, worlds, ref, since = jax.lax.cond(n_take > 0, start_episodes, lambda a: a,
                                                                (new, r, traj, c["worlds"], ref, since))

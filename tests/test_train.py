@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+from types import SimpleNamespace
 
 import chex
 import jax
@@ -278,6 +279,12 @@ def test_greedy_evaluation_records(tiny):
     np.testing.assert_array_equal(ends, 1)  # exactly one cause per episode
     s = episode_metrics(recs)  # the one summary (the evaluate CLI's JSON keys)
     assert s["episodes"] == 3 and 0.0 <= s["success_rate"] <= 1.0
+    # `first`: episodes 1 and 2 alone are episodes 1 and 2 of the whole (a screen inside a validation)
+    head = evaluate_policy(trainer.env, trainer.net, params, jax.random.PRNGKey(5), 1, capacity=3)
+    rest = evaluate_policy(trainer.env, trainer.net, params, jax.random.PRNGKey(5), 2, capacity=3, first=1)
+    assert len(np.unique(recs["start_distance"])) == 3  # three different episodes
+    for k in recs:
+        np.testing.assert_array_equal(np.concatenate([head[k], rest[k]]), recs[k], err_msg=k)
     np.testing.assert_allclose(s["avg_travelled_m"], recs["travelled"].mean(), rtol=1e-6)
     np.testing.assert_allclose(s["strike_rate"], recs["strike"].mean())
 
@@ -340,6 +347,23 @@ def test_a_decided_evaluation_stops_and_keeps_its_finished_episodes(rollouts):
         assert int((done & ~lost["success"]).sum()) >= 8 - need  # fewer than `need` successes were left possible
         assert steps_lost <= steps
     assert not done.all() and steps_lost < steps  # the first failure came before the last episodes ended
+
+
+def test_an_episodes_world_does_not_depend_on_the_episodes_that_start_with_it(rollouts):
+    """On rough ground (roughness and slopes drawn: the same two compiled programs, other scenario
+    params) the queue (3 slots, one start per step) and one env per episode (7 start together)
+    give the same records bit for bit: episodes start one reset at a time, since a vmapped reset
+    rounds a terrain by its batch size and rough ground turns last bits into other episodes."""
+    trainer, run, _, _ = rollouts
+    p = trainer.env.params
+    rough = p.replace(rough_amp=jnp.asarray(0.1, jnp.float32),
+                      mounds=p.mounds.at[0, :6].set(jnp.asarray([2.0, 3.0, 2.0, 3.0, 0.3, 0.5])))
+    one_each, _, worlds, _ = run("one_each", 7, sparams=rough)
+    queue, _, _, _ = run("queue", 7, sparams=rough)
+    z = np.asarray(worlds.hf.z)
+    assert z.std(axis=(1, 2)).min() > 1e-3, "the ground is not rough: the test would show nothing"
+    for k in one_each:
+        np.testing.assert_array_equal(queue[k], one_each[k], err_msg=k)
 
 
 def test_queue_evaluation_equals_one_env_per_episode(rollouts):
@@ -466,6 +490,63 @@ def test_screening_decides_the_validations(tiny, tmp_path):
     assert not np.array_equal(np.asarray(screen_key(cfg, 0)), np.asarray(validation_key(cfg, 0)))
 
 
+# An evaluator that compiles nothing, for the stand-in evaluations below: a background compile
+# still running when the process exits aborts it (the real evaluator is not called there).
+NO_COMPILE = SimpleNamespace(compile_async=lambda *a: None, compiling=lambda: False, wait=lambda: None)
+
+
+def test_a_screen_inside_the_validation_runs_only_the_rest(tiny, tmp_path, monkeypatch):
+    """screen_in_validation: a screen is the validation's first screen_episodes (its key, episodes
+    0 ..), a validation after it runs only the other episodes and pools the screen's, so every
+    validation row is the whole validation of those parameters. The evaluations are a stand-in
+    whose episode i has an outcome set by (parameters, key, i), as the rollout's does."""
+    from terranav_jax.rollout import FLAGS
+    from terranav_jax.train import run as run_lib
+    from terranav_jax.train.keys import validation_key
+
+    _, trainer = tiny
+    calls = []
+
+    def success_of(params, key, n):  # episode i's outcome: the same whichever call runs it
+        seed = abs(hash((float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(params))),
+                         tuple(np.asarray(key).tolist())))) % 2**32
+        return np.random.default_rng(seed).random(n) < 0.6
+
+    def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0, first=0):
+        calls.append((tuple(np.asarray(key).tolist()), num, first, need))
+        success = success_of(params, key, capacity)[first:first + num]
+        rec = {k: np.zeros(num, bool) for k in FLAGS + ("stuck",)}
+        rec.update(success=success, timeout=~success, finished=np.ones(num, bool))
+        for k in ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance", "final_distance"):
+            rec[k] = np.where(success, 10.0, 1.0).astype(np.float32)
+        return rec
+
+    monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
+    monkeypatch.setattr(run_lib, "evaluator", lambda *a, **k: NO_COMPILE)  # nothing to compile for a stand-in
+    cfg = tiny_config(tmp_path, iterations=4 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
+                      screen_episodes=3, screen_margin=1.0, screen_in_validation=True, stop_decided=False)
+    run_stage(tmp_path / "in", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    val_key = tuple(np.asarray(validation_key(cfg, 0)).tolist())
+    during = calls[:-2]  # then the last parameters' validation and the test
+    assert [c[1:3] for c in during] == [(3, 0), (5, 3)] * 3  # screen: episodes 0-2; the rest: 3-7
+    assert {c[0] for c in during} == {val_key} and calls[-2][:3] == (val_key, 8, 0)
+    with (tmp_path / "in" / "a" / "evals.csv").open() as f:
+        rows = [r for r in csv.DictReader(f)]
+    vals = [r for r in rows if r["split"] == "val"]
+    screens = [r for r in rows if r["split"] == "screen"]
+    assert len(vals) == 4 and all(int(r["episodes"]) == 8 for r in vals) and len(screens) == 3
+    for scr, val in zip(screens, vals):
+        # the validation pools the screen's 3 episodes with its other 5: 8 outcomes, the screen's first
+        s3, s8 = float(scr["success_rate"]) * 3, float(val["success_rate"]) * 8
+        assert round(s3) <= round(s8) <= round(s3) + 5
+    # off (the default): the screen has its own key and the validation runs all its episodes
+    calls.clear()
+    cfg = tiny_config(tmp_path, iterations=2 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True,
+                      screen_episodes=3, screen_margin=1.0, stop_decided=False)
+    run_stage(tmp_path / "own", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    assert calls[0][0] != val_key and [c[1:3] for c in calls[:2]] == [(3, 0), (8, 0)]
+
+
 def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatch):
     """stop_decided: screens and validations that stop once decided keep exactly the parameters
     (and the test evaluation) of a stage that runs every episode, with fewer episodes. The
@@ -477,7 +558,7 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
     _, trainer = tiny
     ran = []
 
-    def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0):
+    def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0, first=0):
         seed = abs(hash((float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(params))),
                          tuple(np.asarray(key).tolist())))) % 2**32
         # each evaluation its own success rate, so that some fall below the best and stop early
@@ -500,6 +581,7 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
         return rec
 
     monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
+    monkeypatch.setattr(run_lib, "evaluator", lambda *a, **k: NO_COMPILE)  # nothing to compile for a stand-in
     out = {}
     for stop in (False, True):
         ran.clear()
@@ -1158,6 +1240,13 @@ def test_shipped_sensor_configs_validate():
         load_config(CONFIG_DIR / "stage3_point.yaml", ["sensors.points.box_forward=4"], check_sources=False)
     non = load_config(CONFIG_DIR / "nonseparated.yaml", check_sources=False)
     assert non.stages[0].transfer.freeze == () and non.stages[0].transfer.load == {} and non.stages[0].task.scenario == "rugged_obstacle"
+    # Table IV's comparison: stage 4's learner and selection, at least the whole curriculum's env steps
+    from terranav_jax.report.plan import budget
+    from terranav_jax.train.config import to_dict
+
+    assert budget(non) >= budget(cfg)
+    for section in ("learner", "selection", "replay"):
+        assert to_dict(non)["stages"][0][section] == to_dict(cfg)["stages"][3][section], section
 
 
 def test_an_interrupted_stage_waits_for_its_evaluation_compile(tiny, tmp_path, monkeypatch):

@@ -57,10 +57,14 @@ class Evaluator:
         self._error = None
         self._lock = threading.Lock()
 
-    def _args(self, params, key, num_episodes: int, need: int = 0):
+    def _args(self, params, key, num_episodes: int, need: int = 0, first: int = 0):
         if not 1 <= num_episodes <= self.capacity:
             raise ValueError(f"num_episodes must be in [1, {self.capacity}], got {num_episodes}")
-        keys = jax.random.split(jnp.asarray(key), num_episodes)
+        if first < 0:
+            raise ValueError(f"first must be >= 0, got {first}")
+        # episode i of a key is split(key, n)[i] for every n > i (threefry's split is a prefix of a
+        # longer one), so episodes first .. first + num - 1 are those of a longer evaluation
+        keys = jax.random.split(jnp.asarray(key), first + num_episodes)[first:]
         keys = jnp.concatenate([keys, jnp.zeros((self.capacity - num_episodes,) + keys.shape[1:], keys.dtype)])
         lanes = jnp.full((self.capacity,), -1, jnp.int32)
         return (params, keys, lanes, jnp.int32(num_episodes), self.env.params, jax.random.PRNGKey(0),
@@ -96,9 +100,9 @@ class Evaluator:
         if thread is not None:
             thread.join()
 
-    def __call__(self, params, key, num_episodes: int | None = None, need: int = 0) -> dict:
+    def __call__(self, params, key, num_episodes: int | None = None, need: int = 0, first: int = 0) -> dict:
         num = self.capacity if num_episodes is None else int(num_episodes)
-        args = self._args(params, key, num, need)
+        args = self._args(params, key, num, need, int(first))
         self.wait()
         out = None
         if self.compiled is not None and self._error is None:
@@ -124,7 +128,7 @@ def evaluator(env, net, capacity: int, slots: int | None = None) -> Evaluator:
 
 
 def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | None = None,
-                    slots: int | None = None, need: int = 0) -> dict[str, np.ndarray]:
+                    slots: int | None = None, need: int = 0, first: int = 0) -> dict[str, np.ndarray]:
     """Greedy episodes of `net` (a QNetwork, or a NetConfig) with `params` on `env` (a UGVEnv).
 
     Returns per-episode numpy arrays: the outcome flags (success, collision, overturn,
@@ -134,9 +138,11 @@ def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | No
 them). `key` is a raw PRNG key. `capacity` (default:
     num_episodes) is the largest episode count the compiled program serves. With `need` > 0
     the episodes stop as soon as fewer than `need` of them can still succeed (the rollout's
-    "decided early"); only the `finished` ones are then filled in.
+    "decided early"); only the `finished` ones are then filled in. `first` > 0 runs episodes
+    first .. first + num_episodes - 1 of `key` (the rest of an evaluation whose first episodes
+    ran before: a screen inside a validation).
     """
-    records = evaluator(env, net, capacity or num_episodes, slots)(params, key, num_episodes, need)
+    records = evaluator(env, net, capacity or num_episodes, slots)(params, key, num_episodes, need, first)
     return {k: np.asarray(v) for k, v in jax.device_get(records).items()}
 
 

@@ -163,11 +163,24 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                               "wall_s": wall_before + time.time() - t_start, "train_s": train_before + trained_s,
                               "stage_config": record})
 
-    def evaluate(num, key, need=0):  # screens, validations and tests: one compiled rollout (capacity eval_episodes)
+    def evaluate(num, key, need=0, first=0, before=None):  # screens, validations, tests: one compiled rollout
         recs = evaluate_policy(trainer.env, trainer.net, state.full_params(), key, num, capacity=sel.eval_episodes,
-                               need=need)  # need > 0: stops once decided; the finished episodes count
+                               need=need, first=first)  # need > 0: stops once decided; the finished episodes count
         recs = {k: v[recs["finished"]] for k, v in recs.items()}
+        if before is not None:  # the evaluation's first episodes ran before (a screen inside the validation)
+            recs = {k: np.concatenate([before[k], v]) for k, v in recs.items()}
         return recs, episode_metrics(recs, control_dt=trainer.env.config.control_dt)
+
+    def validate(screen_records):
+        """The validation on its episodes; after a screen inside it (screen_in_validation), only
+        the episodes the screen did not run, pooled with the screen's."""
+        need = fewest_successes(stage, best, "val")
+        if screen_records is None or not sel.screen_in_validation:
+            return evaluate(sel.eval_episodes, validation_key(cfg, index), need)[1]
+        have = int(np.sum(screen_records["success"]))
+        return evaluate(sel.eval_episodes - len(screen_records["success"]), validation_key(cfg, index),
+                        max(need - have, 0) if need else 0, first=len(screen_records["success"]),
+                        before=screen_records)[1]
 
     def decided(summary, num, what):  # an evaluation that stopped early: what it could no longer reach
         return (f" {what} stopped after {summary['episodes']} of {num} episodes (decided: "
@@ -223,17 +236,17 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                       f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
             if sel.eval_every and iteration % sel.eval_every == 0 and iteration < col.iterations \
                     and sel.eval_episodes:
-                msg, screen = f"[{label}] iteration {iteration}: greedy", None
+                msg, screen, screened = f"[{label}] iteration {iteration}: greedy", None, None
                 if sel.screen_episodes:
-                    _, screen = evaluate(sel.screen_episodes, screen_key(cfg, index),
-                                         fewest_successes(stage, best, "screen"))
+                    screened, screen = evaluate(sel.screen_episodes, validation_key(cfg, index) if
+                                                sel.screen_in_validation else screen_key(cfg, index),
+                                                fewest_successes(stage, best, "screen"))
                     logger.evaluation(iteration, screen, split="screen")
                     msg += (decided(screen, sel.screen_episodes, "screen")
                             if screen["episodes"] < sel.screen_episodes else
                             f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes")
                 if should_validate(stage, best, screen):
-                    _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index),
-                                          fewest_successes(stage, best, "val"))
+                    summary = validate(screened)
                     logger.evaluation(iteration, summary, split="val")
                     whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
                     kept = whole and best is not None and best.offer(iteration, summary, state.full_params())

@@ -205,6 +205,9 @@ class SelectionConfig:
     the screen's success rate is at least the best validation so far minus `screen_margin`, and
     at least `screen_floor` (our addition: parameters that fail most of a screen are not worth
     a validation; the stage's last parameters are always validated, so a stage has a result).
+    With `screen_in_validation` (our addition) the screen's episodes are the validation's first
+    `screen_episodes` instead of episodes of their own, so a validation after a screen runs only
+    the rest and pools both: the same validation, about a third less evaluation.
     Decided early (`stop_decided`, our addition): a screen stops as soon as it can no longer
     pass, and a validation as soon as it can no longer reach the best's success rate (fewer
     successes left possible than needed, `selection.fewest_successes`); the parameters kept are
@@ -220,6 +223,7 @@ class SelectionConfig:
     screen_episodes: int = 0  # 0 = no screen: every evaluation is a full validation
     screen_margin: float = 0.15
     screen_floor: float = 0.0  # no validation after a screen below this success rate (no screens: unused)
+    screen_in_validation: bool = False  # the screen is the validation's first episodes (False: its own)
     stop_decided: bool = True  # screens and validations stop once their outcome is decided
     restarts: int = 1
     concurrent_restarts: int = 2  # restarts training at once (a 32-env stage keeps about one core busy)
@@ -238,6 +242,8 @@ class SelectionConfig:
         if self.screen_episodes >= self.eval_episodes > 0:
             raise ConfigError(f"{p}.screen_episodes: a screen must be smaller than a validation "
                               f"(eval_episodes = {self.eval_episodes}), got {self.screen_episodes}")
+        if not isinstance(self.screen_in_validation, bool):
+            raise ConfigError(f"{p}.screen_in_validation: true or false, got {self.screen_in_validation!r}")
         _within(f"{p}.screen_margin", self.screen_margin, 0.0, 1.0)
         _within(f"{p}.screen_floor", self.screen_floor, 0.0, 1.0)
         if self.restarts < 1:
