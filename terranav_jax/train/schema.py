@@ -207,7 +207,7 @@ class SelectionConfig:
     a validation; the stage's last parameters are always validated, so a stage has a result).
     With `screen_in_validation` (our addition) the screen's episodes are the validation's first
     `screen_episodes` instead of episodes of their own, so a validation after a screen runs only
-    the rest and pools both: the same validation, about a third less evaluation.
+    the rest and pools both: the same validation, without running the screen's episodes twice.
     Decided early (`stop_decided`, our addition): a screen stops as soon as it can no longer
     pass, and a validation as soon as it can no longer reach the best's success rate (fewer
     successes left possible than needed, `selection.fewest_successes`); the parameters kept are
