@@ -22,7 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
-from benchmarks.sensors_bench import KINDS, _cache, compare  # noqa: E402
+from benchmarks.sensors_bench import KINDS, compare  # noqa: E402
+from terranav_jax.compilation_cache import enable_compilation_cache  # noqa: E402
 from terranav_jax.env.sensors import PointConfig, local_points  # noqa: E402
 from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
 from terranav_jax.env.sensors import outliers as SOR  # noqa: E402
@@ -38,7 +39,7 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--preset", choices=("paper", "cpu"), default="paper")
     args = ap.parse_args(argv)
-    _cache()
+    enable_compilation_cache()
     cfg = PointConfig.paper() if args.preset == "paper" else PointConfig.cpu()
     keys = jax.random.split(jax.random.PRNGKey(0), args.n)
     hf, obs, pos, R = jax.jit(jax.vmap(random_world))(keys)

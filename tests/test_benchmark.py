@@ -4,6 +4,7 @@ and the JSON / markdown it writes."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -94,3 +95,13 @@ def test_the_env_rows_sense_as_training_does():
     assert (paper.depth.height, paper.depth.width, paper.points.n_points) == (100, 100, 1024)
     assert bench.sensor_config("depth", "cpu").points is None and bench.sensor_config("points", "cpu").depth is None
     assert bench.sensor_config("physics", "cpu") is None
+
+
+def test_the_benchmark_scripts_load():
+    """Every script in benchmarks/ loads (its imports resolve) and has a main: they are run by
+    hand, so nothing else would notice one that no longer starts."""
+    for path in sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("*.py")):
+        spec = importlib.util.spec_from_file_location(f"benchmark_script_{path.stem}", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        assert callable(getattr(module, "main", None)), path.name
