@@ -36,7 +36,7 @@ from terranav_jax.env.sensors import (
     z_depth,
 )
 from terranav_jax.env.sensors import oracle
-from terranav_jax.env.sensors.collision import collision_camera, reads_band_of
+from terranav_jax.env.sensors.collision import collision_camera, reading_range, reads_band_of
 from terranav_jax.env.sensors import outliers as SOR
 from terranav_jax.env.sensors import points as PT
 from terranav_jax.env.sensors import sampling as SMP
@@ -589,6 +589,31 @@ def test_collision_band_is_one_rule_for_every_modality():
     assert (readings["pose"] < 5.0).all() and (readings["pose"] < 0.8).any()  # the worlds are not trivial
     with pytest.raises(ValueError, match="rows"):
         DepthConfig(height=50, width=50, rows=51)
+
+
+def test_a_shorter_collision_range_reads_every_pixel_the_same_below_it():
+    """The collision camera cast to 0.8 m or 5 m (what the rewards and the termination read)
+    gives min(band, range) of the 10 m camera's band, pixel for pixel; an observation camera
+    with the collision camera's rays still supplies d_obs, clipped to that range."""
+    from terranav_jax.env.rewards import PRESETS, RewardConfig
+
+    worlds = _worlds((71, 72, 73, 74, 75, 76, 77, 78), tilt=20.0)
+    cams = jax.vmap(camera_pose)(worlds[2], worlds[3])
+    col = collision_camera(KINDS)
+    band = lambda c: np.asarray(jax.vmap(lambda h, o, p, x: depth_j(c, h, o, p, x))(worlds[0], worlds[1], *cams))  # noqa: E731
+    far = band(col)
+    for r in (5.0, 0.8):
+        near = band(dataclasses.replace(col, max_range=r))
+        np.testing.assert_array_equal(near, np.minimum(far, r))
+        assert (far < r).any() and (far > r).any()  # hits on both sides of the range
+    assert reading_range(RewardConfig()) == 5.0  # eq. 11's band is read up to 5 m
+    assert reading_range(RewardConfig(terms=PRESETS["R1"])) == reading_range(RewardConfig(terms=PRESETS["R3"])) == 0.8
+    cpu = SensorConfig.make(("depth",))
+    cpu = dataclasses.replace(cpu, depth=dataclasses.replace(cpu.depth, height=50, width=50)).with_collision_range(5.0)
+    assert cpu.collision.max_range == 5.0 and reads_band_of(cpu.depth, cpu.collision)
+    out = jax.vmap(lambda *a: sense(cpu, *a))(*worlds, jax.random.split(jax.random.PRNGKey(0), 8))
+    np.testing.assert_allclose(np.asarray(out["d_obs"]), np.minimum(far.min((1, 2)), 5.0), atol=1e-5)  # another program
+    assert not reads_band_of(dataclasses.replace(cpu.depth, max_range=4.0), cpu.collision)  # too short
 
 
 def test_sense_vmapped_shapes_and_no_retrace():

@@ -27,6 +27,7 @@ from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, add_pit_shaping, pit_distance, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
 from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, to_params
+from terranav_jax.env.sensors.collision import reading_range
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
 
@@ -162,12 +163,14 @@ class UGVEnv:
         self._n_sub = config.substeps
         from terranav_jax.env import sensors
 
-        # every env senses: at least d_obs through the collision camera (sensors/collision.py);
-        # on a scenario without relief its cameras cast rays at the plane (exact there, and
-        # much cheaper than the height-field walk). `sensors` is what the env really renders.
+        # every env senses: at least d_obs through the collision camera (sensors/collision.py),
+        # cast only as far as the reward and termination read it; on a scenario without relief
+        # its cameras cast rays at the plane (exact there, and much cheaper than the height-field
+        # walk). `sensors` is what the env really renders.
         sensed = config.sensors
         if sensed is None:
             sensed = sensors.SensorConfig.make((), obstacle_kinds=config.model.obstacle_kinds)
+        sensed = sensed.with_collision_range(reading_range(config.reward))
         if has_flat_terrain(scenario):
             sensed = sensed.on_flat_terrain()
         self.sensors = sensed

@@ -76,6 +76,15 @@ def column_entries(hf, max_s: float) -> int:
     return int(math.ceil(2.0 * max_s * math.sqrt(icx * icx + icy * icy))) + 3
 
 
+def table_reach(hf, max_range: float) -> float:
+    """Horizontal reach of the column tables: max_range plus one cell diagonal. Between two
+    breakpoints a plane's profile is one triangle's chord, at most a diagonal long, so the piece
+    that holds any hit within max_range is whole in the table (a table cut at max_range itself
+    misses hits on the piece that straddles it)."""
+    _, _, cx, cy, _, _ = grid_params(hf)
+    return max_range + math.hypot(cx, cy)
+
+
 def column_tables(hf, ox, oy, oz, ebx, eby, max_s: float, n_entries: int, p2: int):
     """Exact surface profiles along horizontal rays (ox, oy) + s (ebx, eby), s <= max_s.
 
@@ -183,9 +192,10 @@ def _columns_core(cfg: DepthConfig, hf, prep, dx, dy, dz):
     ox, oy, oz = prep["cam"][0], prep["cam"][1], prep["cam"][2]
     fhx, fhy, rhx, rhy, qmin, qscale, h_cam = (prep["frame"][k] for k in range(7))
     n_col = cfg.columns
-    n_entries = column_entries(hf, cfg.max_range)
+    reach = table_reach(hf, cfg.max_range)
+    n_entries = column_entries(hf, reach)
     p2 = _pow2_at_least(n_entries + 1)
-    m_tab, s_tab, h_tab = column_tables(hf, ox, oy, oz, prep["ebx"], prep["eby"], cfg.max_range, n_entries, p2)
+    m_tab, s_tab, h_tab = column_tables(hf, ox, oy, oz, prep["ebx"], prep["eby"], reach, n_entries, p2)
     # pixel (q, t) and its plane
     a = jnp.maximum(dx * fhx + dy * fhy, 1e-6)
     b = dx * rhx + dy * rhy

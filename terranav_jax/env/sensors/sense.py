@@ -79,6 +79,12 @@ class SensorConfig:
     def modalities(self) -> tuple[str, ...]:
         return tuple(m for m in MODALITIES if getattr(self, m) is not None)
 
+    def with_collision_range(self, max_range: float) -> "SensorConfig":
+        """The same sensors with the collision camera cast only to ``max_range`` (at most its
+        own): d_obs reads min(d_obs, max_range) (collision.py, "Range")."""
+        r = min(float(max_range), self.collision.max_range)
+        return dataclasses.replace(self, collision=dataclasses.replace(self.collision, max_range=r))
+
     def on_flat_terrain(self) -> "SensorConfig":
         """The same sensors with every camera (depth, rgb, collision) on the exact ray-plane
         caster, for worlds whose height field is flat (`scenario.has_flat_terrain`); the same
@@ -100,7 +106,7 @@ def sense(cfg: SensorConfig, hf, obstacles, chassis_pos, chassis_xmat, key=None)
     if cfg.depth is not None:
         out["depth"] = render_depth(cfg.depth, hf, obstacles, cam_pos, cam_xmat, k_depth)
     if reads_band_of(cfg.depth, cfg.collision):
-        out["d_obs"] = obstacle_distance(out["depth"], cfg.depth)
+        out["d_obs"] = jnp.minimum(obstacle_distance(out["depth"], cfg.depth), cfg.collision.max_range)
     else:
         band = render_depth(cfg.collision, hf, obstacles, cam_pos, cam_xmat)
         out["d_obs"] = obstacle_distance(band, cfg.collision)
