@@ -616,6 +616,29 @@ def test_a_shorter_collision_range_reads_every_pixel_the_same_below_it():
     assert not reads_band_of(dataclasses.replace(cpu.depth, max_range=4.0), cpu.collision)  # too short
 
 
+def test_worlds_without_solids_sense_the_same_without_the_slots():
+    """Where every obstacle slot is inactive (scenarios without pillars, trunks or boxes) the
+    env senses with no slots at all, and reads the same. (Bit for bit with XLA's default
+    optimisation, measured; under this suite's unoptimised XLA the camera's rounding depends on
+    the program around it, and a grazing pixel can flip to another surface.)"""
+    from terranav_jax.env import make_env
+    from terranav_jax.env.scenario import has_solids, load_scenario
+
+    worlds = _worlds((81, 82, 83, 84), tilt=15.0)
+    inactive = worlds[1].replace(active=jnp.zeros_like(worlds[1].active))
+    cfg = SensorConfig.make(("depth", "points", "laser"))
+    cfg = dataclasses.replace(cfg, depth=dataclasses.replace(cfg.depth, height=50, width=50))
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    with_slots = jax.jit(jax.vmap(lambda h, o, p, r, k: sense(cfg, h, o, p, r, k)))(worlds[0], inactive, *worlds[2:], keys)
+    without = jax.jit(jax.vmap(lambda h, p, r, k: sense(cfg, h, None, p, r, k)))(worlds[0], *worlds[2:], keys)
+    depth = [np.asarray(t.pop("depth")) for t in (with_slots, without)]
+    chex.assert_trees_all_close(with_slots, without, atol=1e-5)  # points, mask, laser, d_obs
+    assert np.mean(np.abs(depth[0] - depth[1]) <= 1e-4) >= 0.99
+    assert (depth[1] < 5.0).mean() > 0.2  # the images see the ground
+    assert not has_solids(load_scenario("rugged_open")) and has_solids(load_scenario("rugged_obstacle"))
+    assert not make_env("rugged_open").solids and make_env("rugged_obstacle").solids
+
+
 def test_sense_vmapped_shapes_and_no_retrace():
     cfg = SensorConfig.make(("depth", "points", "laser", "rgb"))
     worlds = _worlds((51, 52, 53), tilt=10.0)

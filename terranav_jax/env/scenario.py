@@ -299,18 +299,29 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None, neste
         raise ScenarioError(f"{path.name}: {e}") from None
 
 
+def _ends(sc: Scenario) -> list[Scenario]:
+    """Every member of a distribution at either end of its ranges (the scenario itself if plain)."""
+    return [m for _, lo, hi in sc.variants for m in (lo, hi)] or [sc]
+
+
 def has_flat_terrain(sc: Scenario) -> bool:
     """True when every episode's terrain is one plane (z = ground_level everywhere): no
     roughness and no slopes, boulders, pits or ponds in any member of a distribution, at
     either end of its ranges. The env's cameras then use the exact ray-plane caster."""
-    ends = [m for _, lo, hi in sc.variants for m in (lo, hi)] or [sc]
 
     def relief(m: Scenario) -> bool:
         mounds = any(f.count[1] > 0 and f.height[1] > 0 for f in (m.slopes, m.boulders))
         hollows = any(f.count[1] > 0 and f.depth[1] > 0 for f in (m.pits, m.ponds))
         return m.roughness.amplitude > 0 or mounds or hollows
 
-    return not any(relief(m) for m in ends)
+    return not any(relief(m) for m in _ends(sc))
+
+
+def has_solids(sc: Scenario) -> bool:
+    """True when some episode can hold an obstacle solid (pillar, tree trunk or box): a count
+    above 0 in any member of a distribution, at either end of its ranges. Without them every
+    obstacle slot is inactive, and the env's sensors skip the slots (the same readings)."""
+    return any(max(m.pillars.count[1], m.trees.count[1], m.boxes.count[1]) > 0 for m in _ends(sc))
 
 
 def shipped_scenarios() -> list[str]:

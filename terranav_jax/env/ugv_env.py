@@ -26,7 +26,7 @@ from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, add_pit_shaping, pit_distance, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
-from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, to_params
+from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, has_solids, to_params
 from terranav_jax.env.sensors.collision import reading_range
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
@@ -174,7 +174,8 @@ class UGVEnv:
         if has_flat_terrain(scenario):
             sensed = sensed.on_flat_terrain()
         self.sensors = sensed
-        self._sense = sensors.make_sense_fn(sensed)
+        self.solids = has_solids(scenario)  # False: every obstacle slot is inactive, sensed as none
+        self._sense = sensors.make_sense_fn(sensed, solids=self.solids)
 
     # ------------------------------------------------------------ sizes
     @property
@@ -210,7 +211,9 @@ class UGVEnv:
 
     def reset(self, key, params: ScenarioSpace | ScenarioParams | None = None) -> State:
         """A fresh episode of `key`: exactly the scene of a ScenarioParams, or one drawn from a
-        ScenarioSpace (default: the env's `params`, kept as constants of the program)."""
+        ScenarioSpace (default: the env's `params`, kept as constants of the program). Params of
+        another scenario must keep its static traits: an env whose scenario has no solids
+        (`solids` False) senses none, and one without relief casts its cameras at the plane."""
         if params is None or params is self.params:
             return _reset_own(self, key)
         return _reset_with(self, key, params)

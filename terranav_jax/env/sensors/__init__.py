@@ -51,9 +51,11 @@ __all__ = [
 ]
 
 
-def make_sense_fn(cfg: SensorConfig):
-    """The env's per-step hook: (world, chassis_pos, chassis_xmat, key) -> `sense` dict."""
-    return lambda world, pos, rot, key: sense(cfg, world.hf, world.obstacles, pos, rot, key)
+def make_sense_fn(cfg: SensorConfig, solids: bool = True):
+    """The env's per-step hook: (world, chassis_pos, chassis_xmat, key) -> `sense` dict.
+    ``solids=False`` (worlds whose obstacle slots are all inactive) senses without the slots:
+    the same readings without the per-pixel and per-point work on inactive solids."""
+    return lambda world, pos, rot, key: sense(cfg, world.hf, world.obstacles if solids else None, pos, rot, key)
 
 
 __all__.append("make_sense_fn")
