@@ -354,18 +354,6 @@ def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
     tilted = state.replace(data=state.data.replace(qpos=state.data.qpos.at[3:7].set(q)))
     out = flat_step(tilted, jnp.array([0.0, 0.0]))
     assert bool(out.done) and bool(out.metrics["overturn"])
-    # Collision: put a pillar 0.5 m ahead of the nose.
-    obst = state.info["world"].obstacles
-    pos = state.data.qpos[:3]
-    yaw = state.info["world"].start[2]
-    ahead = pos[:2] + 1.2 * jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
-    obst = obst.replace(pos=obst.pos.at[0].set(jnp.array([ahead[0], ahead[1], pos[2]])),
-                        active=obst.active.at[0].set(True), size=obst.size.at[0].set(jnp.array([0.2, 0.2, 1.0])))
-    world = state.info["world"].replace(obstacles=obst)
-    blocked = state.replace(info={**state.info, "world": world})
-    out = flat_step(blocked, jnp.array([0.0, 0.0]))
-    assert bool(out.done) and bool(out.metrics["collision"])
-    assert float(out.metrics["d_obs"]) < 0.8 and float(out.reward) <= -200.0 + 1e-3
     # Blow-up: a NaN velocity ends the episode with a flag and never reaches the reward.
     broken = state.replace(data=state.data.replace(qvel=state.data.qvel.at[0].set(jnp.nan)))
     out = flat_step(broken, jnp.array([0.5, 0.0]))
@@ -375,6 +363,26 @@ def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
     late = state.replace(info={**state.info, "step": jnp.int32(flat_env.scenario.max_steps - 1)})
     out = flat_step(late, jnp.array([0.0, 0.0]))
     assert bool(out.done) and bool(out.metrics["timeout"])
+
+
+def test_a_solid_ahead_ends_the_episode_as_a_collision(flat_env):
+    """A pillar 0.5 m ahead of the nose: d_obs < 0.8 m, a collision, r_col. (On flat_obstacle:
+    flat_open has no solids, so its env senses no obstacle slots.)"""
+    assert not flat_env.solids
+    env = make_env("flat_obstacle")
+    assert env.solids
+    state = env.reset(jax.random.PRNGKey(6))
+    obst = state.info["world"].obstacles
+    pos = state.data.qpos[:3]
+    yaw = state.info["world"].start[2]
+    ahead = pos[:2] + 1.2 * jnp.array([jnp.cos(yaw), jnp.sin(yaw)])
+    obst = obst.replace(pos=obst.pos.at[0].set(jnp.array([ahead[0], ahead[1], pos[2]])),
+                        active=obst.active.at[0].set(True), size=obst.size.at[0].set(jnp.array([0.2, 0.2, 1.0])))
+    world = state.info["world"].replace(obstacles=obst)
+    blocked = state.replace(info={**state.info, "world": world})
+    out = jax.jit(env.transition)(blocked, jnp.array([0.0, 0.0]))
+    assert bool(out.done) and bool(out.metrics["collision"])
+    assert float(out.metrics["d_obs"]) < 0.8 and float(out.reward) <= -200.0 + 1e-3
 
 
 def test_blowup_in_one_env_does_not_leak_into_others(rugged_vec):
