@@ -34,6 +34,10 @@
 # best on validation is kept. They train two at a time (selection.concurrent_restarts, in threads:
 # a 32-env stage keeps about one of two CPU cores busy), with the results of one after another.
 # Stages 2 and 3 load only stage 1, so they train side by side too (concurrent_stages, default 2).
+# Stopping at a bar (stop_at = the stage's success bar + 0.03): a stage ends at its first
+# validation with at least that success, and its restarts end with it at that iteration (the
+# same iteration whatever the threads' timing). The 0.03 is headroom for the test: the best of
+# many validations overestimates the kept parameters' test success.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -64,6 +68,7 @@ stages:
     replay: {buffer_size: 200000}
     selection:
       success_bar: 0.95
+      stop_at: 0.98
       screen_episodes: 0        # no screens: here they cost more evaluation than they saved
   - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
     task: {scenario: flat_obstacle, modalities: [pose, image], reward: R2, r_goal: 1000}
@@ -73,7 +78,7 @@ stages:
       batch_size: 32            # Table III
       updates_per_iteration: 8  # replay ratio 8 x 32 / 128 = 2
     replay: {buffer_size: 50000}  # raw 50 x 50 float16 depth frames: ~5 kB per transition
-    selection: {success_bar: 0.90}
+    selection: {success_bar: 0.90, stop_at: 0.93}
   - name: stage3_point          # Pose + Point, rugged_open, R3; pose loaded and frozen
     task: {scenario: rugged_open, modalities: [pose, point], reward: R3, r_goal: 1000,
            r_overturn: -100}    # rough terrain (see the header)
@@ -94,6 +99,7 @@ stages:
       restarts: 2               # two training keys, the better on validation kept
       eval_every: 250
       success_bar: 0.85
+      stop_at: 0.88
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
     base: "#stage3_point"       # stage 3's rough-terrain learner and collection, except:
     task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R}
@@ -102,4 +108,4 @@ stages:
              policy: [stage2_image, stage3_point]}  # restart 0 from stage 2's policy, restart 1 from stage 3's
       freeze: [pose, image, point]
     replay: {buffer_size: 100000}  # frozen encoders: the replay keeps their features (~0.7 kB per transition)
-    selection: {eval_every: 500, success_bar: 0.90}
+    selection: {eval_every: 500, success_bar: 0.90, stop_at: 0.93}

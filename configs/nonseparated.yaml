@@ -2,6 +2,7 @@
 # from scratch (nothing loaded, nothing frozen), on rugged_obstacle (reward R) with stage 4's
 # learner, collection and selection, for the whole curriculum's budget: 2 restarts x 12,250
 # iterations x 32 envs = 784,000 env steps, at least the sum over configs/curriculum.yaml's stages (780,800).
+# Like the curriculum's stages it ends earlier at a validation of stop_at (0.93, stage 4's).
 # (configs/reproduce.yaml's Table IV row is this on the archived curriculum: 12,000 iterations
 # against its 755,200.)
 #   python -m terranav_jax.train --config configs/nonseparated.yaml

@@ -495,12 +495,24 @@ def test_screening_decides_the_validations(tiny, tmp_path):
 NO_COMPILE = SimpleNamespace(compile_async=lambda *a: None, compiling=lambda: False, wait=lambda: None)
 
 
+def stand_in_records(success, finished=None) -> dict:
+    """The records a rollout returns for these episode outcomes (the stand-in evaluations below):
+    a failure is a timeout, and episodes that did not finish (a decided evaluation) are zero."""
+    from terranav_jax.rollout import FLAGS
+
+    finished = np.ones(len(success), bool) if finished is None else finished
+    rec = {k: np.zeros(len(success), bool) for k in FLAGS + ("stuck",)}
+    rec.update(success=success & finished, timeout=~success & finished, finished=finished)
+    for k in ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance", "final_distance"):
+        rec[k] = np.where(success, 10.0, 1.0).astype(np.float32) * finished
+    return rec
+
+
 def test_a_screen_inside_the_validation_runs_only_the_rest(tiny, tmp_path, monkeypatch):
     """screen_in_validation: a screen is the validation's first screen_episodes (its key, episodes
     0 ..), a validation after it runs only the other episodes and pools the screen's, so every
     validation row is the whole validation of those parameters. The evaluations are a stand-in
     whose episode i has an outcome set by (parameters, key, i), as the rollout's does."""
-    from terranav_jax.rollout import FLAGS
     from terranav_jax.train import run as run_lib
     from terranav_jax.train.keys import validation_key
 
@@ -515,11 +527,7 @@ def test_a_screen_inside_the_validation_runs_only_the_rest(tiny, tmp_path, monke
     def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0, first=0):
         calls.append((tuple(np.asarray(key).tolist()), num, first, need))
         success = success_of(params, key, capacity)[first:first + num]
-        rec = {k: np.zeros(num, bool) for k in FLAGS + ("stuck",)}
-        rec.update(success=success, timeout=~success, finished=np.ones(num, bool))
-        for k in ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance", "final_distance"):
-            rec[k] = np.where(success, 10.0, 1.0).astype(np.float32)
-        return rec
+        return stand_in_records(success)
 
     monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
     monkeypatch.setattr(run_lib, "evaluator", lambda *a, **k: NO_COMPILE)  # nothing to compile for a stand-in
@@ -552,7 +560,6 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
     (and the test evaluation) of a stage that runs every episode, with fewer episodes. The
     evaluations here are a stand-in with outcomes set by (parameters, key, episode) that stops
     like the rollout (its own test above): in the tiny scene nothing succeeds."""
-    from terranav_jax.rollout import FLAGS
     from terranav_jax.train import run as run_lib
 
     _, trainer = tiny
@@ -574,11 +581,7 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
             if decided.size:
                 finished[decided[0] + 1:] = False
         ran.append(int(finished.sum()))
-        rec = {k: np.zeros(num, bool) for k in FLAGS + ("stuck",)}
-        rec.update(success=success & finished, timeout=~success & finished, finished=finished)
-        for k in ("episode_return", "episode_length", "travelled", "speed_mean", "start_distance", "final_distance"):
-            rec[k] = np.where(success, 10.0, 1.0).astype(np.float32) * finished
-        return rec
+        return stand_in_records(success, finished)
 
     monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
     monkeypatch.setattr(run_lib, "evaluator", lambda *a, **k: NO_COMPILE)  # nothing to compile for a stand-in
@@ -672,6 +675,117 @@ def test_restarts_keep_the_best_validation_run(tiny, tmp_path):
     assert json.loads(json.dumps(run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer))) \
         == json.loads((run_dir / "a" / "done.json").read_text()) == json.loads(json.dumps(result))
     assert stamps == [(run_dir / "a" / f"restart_{r}" / "iterations.csv").stat().st_mtime_ns for r in range(2)]
+
+
+
+def test_bar_stop_ends_restarts_together_whatever_their_timing():
+    """BarStop: a restart that posts an iteration waits for the others to evaluate it; the
+    stage stops at the first iteration any restart reached the bar, and nobody trains past it."""
+    import random
+    import threading
+    import time
+
+    from terranav_jax.train.selection import BarStop
+
+    for trial in range(4):
+        board, seen, rng = BarStop([0, 1, 2]), {}, random.Random(trial)
+
+        def restart(r):
+            for it in range(1, 9):
+                time.sleep(rng.random() * 0.01)  # each thread at its own pace
+                seen.setdefault(r, []).append(it)
+                if board.post(r, it, reached=(r == 2 and it >= 5) or (r == 1 and it == 6)):
+                    break
+            board.end(r)
+
+        threads = [threading.Thread(target=restart, args=(r,)) for r in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=30)
+        assert seen == {r: [1, 2, 3, 4, 5] for r in range(3)} and (board.stop, board.by) == (5, 2)
+    # a stop decided before a crash stands; an ended restart is waited for no more
+    board = BarStop([0, 1], known=3, by=1)
+    board.end(1)
+    assert not board.post(0, 2, reached=False) and board.post(0, 3, reached=False)
+
+
+def test_stop_at_ends_the_stage_at_the_first_validation_that_reaches_it(tiny, tmp_path, monkeypatch):
+    """selection.stop_at: the stage ends at the first validation with at least that success
+    rate; side by side restarts end at the same iteration (each trained exactly as without
+    stop_at up to there), the one that reached it is kept, its validation is not run again,
+    and a stage resumed after the stop was decided (with or without the state saved) ends
+    the same. The evaluations are a stand-in: restart 1's third validation succeeds."""
+    import shutil
+    import threading
+
+    from terranav_jax.train import run as run_lib
+    from terranav_jax.train.keys import validation_key
+    from terranav_jax.train.run import run_restarts
+
+    _, trainer = tiny
+    calls, target, val_runs = {}, {}, []
+
+    def fingerprint(params):
+        return float(sum(np.abs(np.asarray(x)).sum() for x in jax.tree.leaves(params)))
+
+    def outcomes(env, net, params, key, num, capacity=None, slots=None, need=0, first=0):
+        fp, who = fingerprint(params), threading.current_thread().name
+        if np.array_equal(np.asarray(key), np.asarray(validation_key(cfg, 0))):
+            val_runs.append(fp)
+            calls[who] = calls.get(who, 0) + 1
+            if who == "restart-1" and calls[who] == 3:
+                target.setdefault("fp", fp)
+        success = np.arange(num) < (num if fp == target.get("fp") else num // 4)
+        return stand_in_records(success)
+
+    monkeypatch.setattr(run_lib, "evaluate_policy", outcomes)
+    monkeypatch.setattr(run_lib, "evaluator", lambda *a, **k: NO_COMPILE)
+    settings = dict(iterations=6 * CHUNK, eval_every=CHUNK, eval_episodes=8, select_best=True, restarts=2,
+                    checkpoint_every=CHUNK)
+    with pytest.raises(ConfigError, match="stop_at"):
+        tiny_config(tmp_path, stop_at=0.75, concurrent_restarts=1, **settings)
+    cfg = tiny_config(tmp_path, stop_at=0.75, **settings)
+    run_dir = tmp_path / "stop"
+    result = run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    subs = [json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text()) for r in range(2)]
+    assert [s["iterations"] for s in subs] == [3 * CHUNK] * 2
+    assert [s["stopped_at"] for s in subs] == [{"iteration": 3 * CHUNK, "by": 1, "validated": True}] * 2
+    assert result["restart"] == 1 and result["selected"] == {"iteration": 3 * CHUNK, "success_rate": 1.0,
+                                                             "avg_episode_reward": 10.0}
+
+    def rows(path):
+        with path.open() as f:
+            return [{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)]
+
+    for r in range(2):  # a validation at every chunk up to the stop, none again after it, then the test
+        assert [(e["split"], int(e["iteration"])) for e in rows(run_dir / "a" / f"restart_{r}" / "evals.csv")] == \
+            [("val", CHUNK), ("val", 2 * CHUNK), ("val", 3 * CHUNK), ("test", 3 * CHUNK)]
+    assert len(val_runs) == 6
+    # training up to the stop is that of the stage without stop_at
+    plain = tmp_path / "plain"
+    run_restarts(plain, tiny_config(tmp_path, **settings), 0, StopFlag(), progress=False, trainer=trainer)
+    for r in range(2):
+        full = rows(plain / "a" / f"restart_{r}" / "iterations.csv")
+        assert rows(run_dir / "a" / f"restart_{r}" / "iterations.csv") == full[:3 * CHUNK]
+    # resumed after the stop was decided: with the stop's state saved, nothing trains again; with
+    # only the decision on disk (the state saved a chunk before), it trains to the stop and ends there
+    expected = {r: subs[r] for r in range(2)}
+    assert ckpt_lib.complete_steps(run_dir / "a" / "restart_0" / "checkpoints")[-1] == 3 * CHUNK
+    at_stop = ckpt_lib.load_params(run_dir / "a" / "restart_0")
+    shutil.rmtree(run_dir / "a" / "restart_0" / "checkpoints" / str(3 * CHUNK))
+    for d in [run_dir / "a"] + [run_dir / "a" / f"restart_{r}" for r in range(2)]:
+        (d / "done.json").unlink()
+    calls.clear()
+    val_runs.clear()
+    again = run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    assert len(val_runs) == 1  # restart 0's validation at the stop, after training its last chunk again
+    assert leaves_equal(ckpt_lib.load_params(run_dir / "a" / "restart_0"), at_stop)
+    clock = ("wall_s", "train_s", "env_steps_per_s", "steady_env_steps_per_s", "eval_s", "started_after_s")
+    for r in range(2):
+        sub = json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text())
+        assert {k: v for k, v in sub.items() if k not in clock} == {k: v for k, v in expected[r].items() if k not in clock}
+    assert again["restart"] == 1 and again["selected"] == result["selected"]
 
 
 class Concurrency:

@@ -149,7 +149,9 @@ def describe(result: dict) -> str:
         name += f" (restart {result['restart']} of {len(result['restarts'])} kept; times are for all)"
     elif result.get("restart") is not None:
         name += f"/restart_{result['restart']}"
-    s = (f"{name}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps, "
+    stopped = result.get("stopped_at")
+    s = (f"{name}: {result['wall_s'] / 60:.1f} min wall, {result['env_steps']} env steps"
+         + (f" (stop_at reached at iteration {stopped['iteration']})" if stopped else "") + ", "
          f"{result['env_steps_per_s']:.0f} env-steps/s overall"
          + (f", {result['steady_env_steps_per_s']:.0f} after the first chunk" if result.get('steady_env_steps_per_s') else ""))
     if "eval" in result:

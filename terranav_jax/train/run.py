@@ -48,7 +48,8 @@ from terranav_jax.train.keys import eval_key, restart_key, screen_key, validatio
 from terranav_jax.train.logs import StageLogger, describe
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir, training_lock,
                                        stage_directory, stage_record)
-from terranav_jax.train.selection import BestParams, best_restart, fewest_successes, screen_passes, should_validate
+from terranav_jax.train.selection import (BarStop, BestParams, best_restart, fewest_successes, reaches_stop_at,
+                                          screen_passes, should_validate)
 
 
 # ---------------------------------------------------------------- Ctrl-C
@@ -135,12 +136,14 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
               trainer: Trainer | None = None, restart: int | None = None,
               on_first_chunk: Callable[[], None] | None = None, bar_position: int = 0,
-              started_after_s: float | None = None) -> dict:
+              started_after_s: float | None = None, bar_stop: BarStop | None = None) -> dict:
     """Trains, selects and evaluates one stage (or, with `restart`, one of its restarts, in
     its own directory with its own training key and its own `load` sources; see run_restarts).
     `on_first_chunk` is called once this call's first training chunk has run (or when there is
     none to run); `bar_position` is the progress bar's line; `started_after_s` (restarts side by
-    side: how long after the first this one began) is recorded in its result."""
+    side: how long after the first this one began) is recorded in its result; `bar_stop` (with
+    selection.stop_at) is the board the stage's restarts stop by together (run_restarts; a
+    stage without restarts makes its own)."""
     stage = cfg.stages[index].for_restart(restart or 0)
     stage_dir = stage_directory(run_dir, stage, restart)
     stage_dir.mkdir(parents=True, exist_ok=True)
@@ -187,6 +190,14 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 f"{summary['episodes'] - round(summary['success_rate'] * summary['episodes'])} failures)")
 
     best = BestParams(stage_dir) if sel.select_best else None
+    me = restart or 0
+    stop_file = stage_dir / BarStop.FILE
+    known = files.read_json(stop_file) if sel.stop_at and stop_file.exists() else None  # a stop decided before a crash
+    if sel.stop_at and bar_stop is None:
+        bar_stop = BarStop([me], *((known["iteration"], known["by"]) if known else ()))
+    stopped = known if known and iteration >= known["iteration"] else None  # ... and saved: nothing left to train
+    # the iteration of the last validation run (the final one is skipped when it would repeat it)
+    validated_at = stopped["iteration"] if stopped and stopped["validated"] else -1
 
     greedy = None
     if sel.eval_episodes:  # compile the greedy evaluation in a thread while training runs
@@ -202,7 +213,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                    position=bar_position)
     interrupted = False
     try:
-        while iteration < col.iterations:
+        while iteration < col.iterations and not stopped:
             t0 = time.time()
             state, metrics = trainer.chunk(state)
             metrics = jax.device_get(metrics)
@@ -237,6 +248,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             if sel.eval_every and iteration % sel.eval_every == 0 and iteration < col.iterations \
                     and sel.eval_episodes:
                 msg, screen, screened = f"[{label}] iteration {iteration}: greedy", None, None
+                reached = False
                 if sel.screen_episodes:
                     screened, screen = evaluate(sel.screen_episodes, validation_key(cfg, index) if
                                                 sel.screen_in_validation else screen_key(cfg, index),
@@ -250,6 +262,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                     logger.evaluation(iteration, summary, split="val")
                     whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
                     kept = whole and best is not None and best.offer(iteration, summary, state.full_params())
+                    validated_at, reached = iteration, reaches_stop_at(stage, summary, summary["episodes"])
                     msg += ("" if screen is None else ",") + (
                         f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
                         + (" (best so far: kept)" if kept else "") if whole else
@@ -258,10 +271,22 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                     n = sel.screen_episodes
                     need = next((s for s in range(n + 1) if screen_passes(stage, best, s / n)), n)
                     msg += f" (a validation needs {need} of {n} screen successes: no validation)"
+                if bar_stop is not None and bar_stop.post(me, iteration, reached, stop):
+                    # the stage ends here (this restart's validation reached stop_at, or another's
+                    # did at this iteration): the decision first, then the state, so a crash between
+                    # the two replays to this iteration and stops again
+                    stopped = {"iteration": iteration, "by": bar_stop.by, "validated": validated_at == iteration}
+                    files.write_json(stop_file, stopped)
+                    save(iteration)
+                    msg += (f"; stop_at {sel.stop_at:.2f} reached" + ("" if bar_stop.by == me else
+                            f" by restart {bar_stop.by}") + ": the stage stops here")
                 if bar is not None:
                     bar.write(msg)
                 else:
                     print(msg, file=sys.stderr, flush=True)
+            if stopped:
+                interrupted = stop.requested  # a Ctrl-C meanwhile: the stop is on disk, the rest on --resume
+                break
             if stop.requested:
                 save(iteration)
                 interrupted = True
@@ -273,6 +298,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             bar.close()
         if on_first_chunk is not None:  # no chunk ran (or one failed): release whoever waits
             on_first_chunk()
+        if bar_stop is not None:  # no other restart waits for this one any more
+            bar_stop.end(me)
     if interrupted:
         logger.close()
         print(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}",
@@ -283,11 +310,14 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             greedy.wait()
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
-    if best is not None:  # the last parameters compete too, on the same validation episodes
-        _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index), fewest_successes(stage, best, "val"))
-        logger.evaluation(iteration, summary, split="val")
-        if summary["episodes"] == sel.eval_episodes:  # else decided: it cannot beat the best
-            best.offer(iteration, summary, state.full_params())
+    if best is not None:
+        # the last parameters compete too, on the same validation episodes (unless they were just
+        # validated: a stage stopped at stop_at, where the same validation would repeat itself)
+        if validated_at != iteration:
+            _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index), fewest_successes(stage, best, "val"))
+            logger.evaluation(iteration, summary, split="val")
+            if summary["episodes"] == sel.eval_episodes:  # else decided: it cannot beat the best
+                best.offer(iteration, summary, state.full_params())
         selected = dict(best.info)
         if selected["iteration"] != iteration:
             chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.full_params())))
@@ -312,6 +342,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     }
     if selected is not None:
         result["selected"] = selected
+    if stopped:
+        result["stopped_at"] = stopped  # stop_at: the iteration the stage ended at, and the restart that reached it
     if sel.eval_episodes:
         t_eval = time.time()
         recs, summary = evaluate(sel.eval_episodes, eval_key(cfg, index))
@@ -355,10 +387,17 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
     pending = [r for r in range(stage.selection.restarts) if not done[r].exists()]
     width = min(stage.selection.concurrent_restarts, len(pending))
     t_call = time.time()
+    bar_stop = None
+    if stage.selection.stop_at:  # the restarts stop together; a stop decided before a crash stands
+        marks = [files.read_json(p) for p in (stage_directory(run_dir, stage, r) / BarStop.FILE
+                                              for r in range(stage.selection.restarts)) if p.exists()]
+        first = min(marks, key=lambda m: (m["iteration"], m["by"]), default=None)
+        bar_stop = BarStop(pending, *((first["iteration"], first["by"]) if first else ()))
 
     def one(r, first_chunk_done=None, line=0):
         return run_stage(run_dir, cfg, index, stop, progress, trainer, restart=r, on_first_chunk=first_chunk_done,
-                         bar_position=bar_offset + line, started_after_s=time.time() - t_call if width > 1 else None)
+                         bar_position=bar_offset + line, started_after_s=time.time() - t_call if width > 1 else None,
+                         bar_stop=bar_stop)
 
     outcomes = _side_by_side(pending, width, one, stop) if width > 1 else {}
     for r in pending:

@@ -150,7 +150,7 @@ def check_resume(run_dir: Path, cfg: RunConfig) -> None:
 # shapes (num_envs, buffer_size, the network, the sensors) or what the saved steps meant.
 RESUME_MAY_CHANGE = ("iterations", "lr", "lr_end", "max_grad_norm", "eval_every", "eval_episodes", "screen_episodes",
                      "screen_margin", "screen_floor", "screen_in_validation", "stop_decided", "checkpoint_every",
-                     "success_bar", "select_best", "restarts", "concurrent_restarts")
+                     "success_bar", "select_best", "restarts", "concurrent_restarts", "stop_at")
 
 
 def stage_record(cfg: RunConfig, stage: StageConfig) -> dict:

@@ -215,7 +215,12 @@ class SelectionConfig:
     finished. Restarts (our addition): the stage trains this many times from the same start with other
     training keys and keeps the restart best on the shared validation (run.run_restarts);
     `concurrent_restarts` of them run side by side in threads of one process (the same results
-    as one after another: each restart depends only on its own key and start)."""
+    as one after another: each restart depends only on its own key and start). Stopping at a
+    bar (`stop_at`, our addition; 0 = off): the stage ends at the first validation whose
+    success rate reaches stop_at, and its restarts end together at that iteration
+    (selection.BarStop: the same iteration whatever the threads' timing, so they must all run
+    side by side); the parameters kept are those a longer stage would have kept whenever no
+    later validation would have beaten them."""
 
     eval_episodes: int = 100  # at the end of the stage; 0 = none
     eval_every: int = 0  # iterations between evaluations during training; 0 = only at the end
@@ -228,6 +233,7 @@ class SelectionConfig:
     restarts: int = 1
     concurrent_restarts: int = 2  # restarts training at once (a 32-env stage keeps about one core busy)
     success_bar: float = 0.0  # the bar for this stage, reported against the test evaluation
+    stop_at: float = 0.0  # the stage ends at the first validation with at least this success rate; 0 = off
 
     def check(self, p: str) -> None:
         for key in ("eval_episodes", "eval_every", "screen_episodes"):
@@ -254,6 +260,13 @@ class SelectionConfig:
             raise ConfigError(f"{p}.restarts: {self.restarts} restarts need select_best: true (and eval_every > 0) "
                               "to choose between them")
         _within(f"{p}.success_bar", self.success_bar, 0.0, 1.0)
+        _within(f"{p}.stop_at", self.stop_at, 0.0, 1.0)
+        if self.stop_at and not self.select_best:
+            raise ConfigError(f"{p}.stop_at: stopping at a validation needs select_best: true (and eval_every > 0), "
+                              f"got stop_at={self.stop_at}")
+        if self.stop_at and self.concurrent_restarts < self.restarts:
+            raise ConfigError(f"{p}.stop_at: the restarts stop together, so all {self.restarts} must train side by "
+                              f"side (concurrent_restarts >= restarts), got concurrent_restarts={self.concurrent_restarts}")
 
 
 SECTIONS = {"task": TaskConfig, "transfer": TransferConfig, "collection": CollectionConfig,

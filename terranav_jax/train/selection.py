@@ -1,9 +1,11 @@
 """Model selection: screens before validations, the best validation parameters of a stage
-(select_best), and the choice among a stage's restarts."""
+(select_best), the choice among a stage's restarts, and stopping a stage at a bar (stop_at)."""
 
 from __future__ import annotations
 
+import math
 import shutil
+import threading
 from pathlib import Path
 
 from terranav_jax.train import checkpoint, files
@@ -95,3 +97,48 @@ def best_restart(results: list[dict]) -> int:
     score = [(res["selected"]["success_rate"], res["selected"]["avg_episode_reward"], -r)
              for r, res in enumerate(results)]
     return max(range(len(results)), key=lambda r: score[r])
+
+
+def reaches_stop_at(stage: StageConfig, summary: dict, episodes: int) -> bool:
+    """Whether a validation (`episodes` of them ran: a decided one never counts) ends the stage."""
+    sel = stage.selection
+    return bool(sel.stop_at) and episodes == sel.eval_episodes and summary["success_rate"] >= sel.stop_at - 1e-9
+
+
+class BarStop:
+    """stop_at: where a stage (all of its restarts) ends, the same whatever the threads' timing.
+
+    After each evaluation a restart `post`s its iteration and whether its validation reached
+    stop_at, then waits until every other restart has evaluated that iteration too (or ended);
+    the stage stops at the first iteration at which any restart reached the bar. So no restart
+    trains past the stop, and each one's run up to it depends only on its own key, as without
+    stop_at. `known` is a stop iteration already decided (a resumed stage: `STOP_FILE` of a
+    restart that stopped before the crash).
+    """
+
+    FILE = "stopped_at.json"  # in a restart's folder once it stops at a bar: {"iteration", "by"}
+
+    def __init__(self, restarts, known: int | None = None, by: int | None = None):
+        self._cond = threading.Condition()
+        self._at = {int(r): -1 for r in restarts}  # the last iteration each restart evaluated
+        self.stop, self.by = known, by  # the first iteration a validation reached the bar, and whose
+
+    def post(self, restart: int, iteration: int, reached: bool, stop_flag=None) -> bool:
+        """Restart `restart` evaluated `iteration` (its validation `reached` stop_at or not):
+        True when the stage stops here (once every other restart has evaluated it as well)."""
+        with self._cond:
+            self._at[restart] = iteration
+            if reached and (self.stop is None or iteration < self.stop or
+                            (iteration == self.stop and restart < self.by)):
+                self.stop, self.by = iteration, restart
+            self._cond.notify_all()
+            while not (stop_flag is not None and stop_flag.requested) and \
+                    any(at < iteration for r, at in self._at.items() if r != restart):
+                self._cond.wait(timeout=0.5)  # the timeout: to see a Ctrl-C or another restart's error
+            return self.stop is not None and self.stop <= iteration
+
+    def end(self, restart: int) -> None:
+        """Restart `restart` trains no more (finished, stopped or failed): nobody waits for it."""
+        with self._cond:
+            self._at[restart] = math.inf
+            self._cond.notify_all()
