@@ -355,9 +355,10 @@ def test_a_full_disk_stops_cleanly_and_the_run_resumes(tiny_trainer, uninterrupt
     proc = _cli(["--config", str(cfg)], tmp_path, limit_bytes=60_000)  # room for logs, not for a checkpoint
     _, err = proc.communicate(timeout=300)
     assert proc.returncode == 1, err[-2000:]
-    # orbax logs its own traceback from another thread, around our line and into it (indentation):
-    # our report is the one line that starts "[train] stopped:"
-    ours = [ln.strip() for ln in err.splitlines() if ln.strip().startswith("[train] stopped:")]
+    # orbax logs its own traceback from another thread, around our line and into it (indentation,
+    # or the end of its last line before ours, e.g. "RuntimeError: [train] stopped: ..."): our
+    # report is the one line that holds "[train] stopped:", from there on
+    ours = [ln[ln.index("[train] stopped:"):] for ln in err.splitlines() if "[train] stopped:" in ln]
     assert len(ours) == 1 and "cannot write" in ours[0] and "--resume" in ours[0], err[-2000:]
     proc = _cli(["--resume", str(_run_dir(tmp_path))], tmp_path)
     _, err = proc.communicate(timeout=300)
