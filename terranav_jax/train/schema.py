@@ -266,7 +266,7 @@ class SelectionConfig:
                               f"got stop_at={self.stop_at}")
         if self.stop_at and self.concurrent_restarts < self.restarts:
             raise ConfigError(f"{p}.stop_at: the restarts stop together, so all {self.restarts} must train side by "
-                              f"side (concurrent_restarts >= restarts), got concurrent_restarts={self.concurrent_restarts}")
+                              f"side (concurrent_restarts >= restarts, or stop_at: 0), got concurrent_restarts={self.concurrent_restarts}")
 
 
 SECTIONS = {"task": TaskConfig, "transfer": TransferConfig, "collection": CollectionConfig,
