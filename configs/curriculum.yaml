@@ -21,6 +21,10 @@
 # Rough terrain (stages 3 and 4; our choice against Table III's gamma = 0.9): gamma 0.97, 3-step
 # returns, a -100 terminal overturn penalty and Huber delta 10 (the learner sees rewards / 10,
 # so the terminal events are TD errors of 10-100; delta 1 would weigh them like a routine step).
+# Stage 3's collisions (our choice against Table II's R3): every stage ends an episode when the
+# depth camera's band reads < 0.8 m, which on rugged_open is a rise or a boulder ahead; R3 has
+# no r_col, so such an end cost the agent only the progress it forwent. `R3+col` adds eq. 12's
+# -200 on that step, as stages 2 and 4 have it (eq. 11's r_obs stays off).
 #
 # Model selection (select_best): a greedy evaluation on 100 validation episodes every
 # `eval_every` iterations; the best one's parameters become the stage's result (the checkpoint
@@ -79,9 +83,9 @@ stages:
       updates_per_iteration: 8  # replay ratio 8 x 32 / 128 = 2
     replay: {buffer_size: 50000}  # raw 50 x 50 float16 depth frames: ~5 kB per transition
     selection: {success_bar: 0.90, stop_at: 0.93}
-  - name: stage3_point          # Pose + Point, rugged_open, R3; pose loaded and frozen
-    task: {scenario: rugged_open, modalities: [pose, point], reward: R3, r_goal: 1000,
-           r_overturn: -100}    # rough terrain (see the header)
+  - name: stage3_point          # Pose + Point, rugged_open, R3 + r_col; pose loaded and frozen
+    task: {scenario: rugged_open, modalities: [pose, point], reward: R3+col, r_goal: 1000,
+           r_overturn: -100}    # rough terrain and its collisions (see the header)
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
     collection:
       num_envs: 32

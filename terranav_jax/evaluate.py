@@ -2,7 +2,7 @@
 
     python -m terranav_jax.evaluate --checkpoint RUN --scenario NAME_OR_YAML --episodes N
         [--seed S] [--json out.json] [--protocol random|fixed_seed|centreline]
-        [--stage NAME] [--policy greedy|random|straight] [--reward R1|R2|R3|R]
+        [--stage NAME] [--policy greedy|random|straight] [--reward R1|R2|R3|R[+TERM...]]
         [--set key=value ...] [--trajectories K] [--video out.gif|out.mp4 [--video-episode I]]
         [--mirror]
 
@@ -297,7 +297,9 @@ def main(argv=None) -> int:
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=None, help="default: 0, or drawn at random for --protocol random")
     p.add_argument("--protocol", choices=PROTOCOLS, default="random")
-    p.add_argument("--reward", choices=REWARDS, help="reward preset (default: the stage's; R without checkpoint)")
+    p.add_argument("--reward", metavar="PRESET[+TERM...]",
+                   help=f"reward: a preset ({', '.join(REWARDS)}), optionally with terms added, e.g. R3+col "
+                        "(default: the stage's; R without checkpoint)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="scenario override, e.g. --set max_steps=50 --set start_goal.distance=[8,10]")
     p.add_argument("--trajectories", type=int, default=KEEP_TRAJECTORIES,

@@ -63,11 +63,13 @@ def _straight_q(params, obs, key, actions):
 
 
 def env_config_for(reward: str = "R", r_goal: float = 1000.0, sensors=None):
-    from terranav_jax.env import REWARD_PRESETS, EnvConfig, RewardConfig
+    from terranav_jax.env import EnvConfig, RewardConfig, terms_for
 
-    if reward not in REWARD_PRESETS:
-        raise EvalError(f"--reward: unknown reward {reward!r}; choose from {sorted(REWARD_PRESETS)}")
-    return EnvConfig(reward=RewardConfig(terms=REWARD_PRESETS[reward], r_goal=r_goal), sensors=sensors,
+    try:
+        terms = terms_for(reward)
+    except ValueError as e:
+        raise EvalError(f"--reward: {e}") from None
+    return EnvConfig(reward=RewardConfig(terms=terms, r_goal=r_goal), sensors=sensors,
                      auto_reset=False)
 
 

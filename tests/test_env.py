@@ -165,6 +165,22 @@ def test_stage_reward_presets_switch_terms_off():
         R.RewardConfig(terms=("dis", "speed"))
 
 
+def test_a_reward_is_a_preset_with_terms_added():
+    assert R.terms_for("R3") == R.PRESETS["R3"] == ("dis", "target", "rp")
+    assert R.terms_for("R3+col") == ("dis", "target", "col", "rp")  # in TERMS order
+    assert R.terms_for("R1+rp+col") == ("dis", "target", "col", "rp")
+    assert R.terms_for("R+col") == R.PRESETS["R"]
+    # a collision (d_obs < 0.8) costs r_col under R3+col and nothing under R3
+    args = (jnp.float32(3.0), jnp.float32(3.0), jnp.float32(0.5), jnp.float32(0.0), jnp.float32(0.0))
+    _, plain = R.reward_terms(R.RewardConfig(terms=R.terms_for("R3")), *args)
+    terms, with_col = R.reward_terms(R.RewardConfig(terms=R.terms_for("R3+col")), *args)
+    assert float(terms["col"]) == -200.0 and float(with_col) == float(plain) - 200.0
+    with pytest.raises(ValueError, match="'R5' is not a preset"):
+        R.terms_for("R5")
+    with pytest.raises(ValueError, match="'speed' is not a term"):
+        R.terms_for("R3+speed")
+
+
 def test_overturn_penalty_is_off_by_default_and_booked_under_rp():
     args = (jnp.float32(3.0), jnp.float32(3.0), jnp.float32(9.0), jnp.float32(35.0), jnp.float32(0.0))
     paper = R.RewardConfig(terms=R.PRESETS["R3"])

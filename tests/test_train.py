@@ -1180,6 +1180,9 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["r_overturn=50"])
     with pytest.raises(ConfigError, match=r"r_pit: a scale, must be >= 0"):
         load_config(STAGE1, ["r_pit=-1"])
+    with pytest.raises(ConfigError, match=r"task\.reward: unknown reward 'R3\+speed': 'speed' is not a term"):
+        load_config(STAGE1, ["reward=R3+speed"])
+    assert load_config(STAGE1, ["reward=R3+col"]).stages[0].task.reward == "R3+col"
     with pytest.raises(ConfigError, match=r"pit_far: metres in \(0, 10\]"):
         load_config(STAGE1, ["pit_far=0"])
     with pytest.raises(ConfigError, match=r"restarts: must be >= 1"):
@@ -1330,7 +1333,7 @@ def test_shipped_sensor_configs_validate():
     cfg = load_config(CONFIG_DIR / "curriculum.yaml", check_sources=False)
     assert [s.name for s in cfg.stages] == ["stage1_pose", "stage2_image", "stage3_point", "stage4_full"]
     assert [s.task.scenario for s in cfg.stages] == ["flat_open", "flat_obstacle", "rugged_open", "rugged_obstacle"]
-    assert [s.task.reward for s in cfg.stages] == ["R1", "R2", "R3", "R"]
+    assert [s.task.reward for s in cfg.stages] == ["R1", "R2", "R3+col", "R"]
     assert [s.transfer.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
     assert cfg.stages[3].transfer.load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
                                   "policy": ["stage2_image", "stage3_point"]}  # one warm start per restart

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 
 from terranav_jax.env.model import ModelSpec
-from terranav_jax.env.rewards import PRESETS as REWARD_PRESETS, RewardConfig
+from terranav_jax.env.rewards import PRESETS as REWARD_PRESETS, RewardConfig, terms_for
 from terranav_jax.env.scenario import Scenario, ScenarioError, load_scenario, shipped_scenarios
 from terranav_jax.env.ugv_env import DriveConfig, EnvConfig, State, UGVEnv
 
@@ -25,5 +25,5 @@ def make_env(scenario: str | Scenario = "rugged_obstacle", overrides: dict | Non
     return UGVEnv(scenario, config)
 
 
-__all__ = ["make_env", "UGVEnv", "EnvConfig", "DriveConfig", "RewardConfig", "REWARD_PRESETS",
+__all__ = ["make_env", "UGVEnv", "EnvConfig", "DriveConfig", "RewardConfig", "REWARD_PRESETS", "terms_for",
            "ModelSpec", "State", "Scenario", "ScenarioError", "load_scenario", "shipped_scenarios"]

@@ -1,7 +1,8 @@
 """Reward terms and terminations of the paper (eqs. 6-16, III-A-2-d), as pure functions.
 
 Which terms are on is a per-stage setting (Table II): R1 = dis + target,
-R2 = R1 + obs + col, R3 = R1 + rp, R = all five.
+R2 = R1 + obs + col, R3 = R1 + rp, R = all five. A reward is named by a preset, optionally
+followed by added terms: "R3+col" is R3 with the collision penalty (`terms_for`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,20 @@ PRESETS = {
     "R3": ("dis", "target", "rp"),
     "R": TERMS,
 }
+
+
+def terms_for(name: str) -> tuple[str, ...]:
+    """The terms of a reward named "PRESET" or "PRESET+term+term..." (e.g. "R3+col"), in
+    TERMS order. ValueError (one line, naming the unknown part) for anything else."""
+    preset, *extra = str(name).split("+")
+    if preset not in PRESETS:
+        raise ValueError(f"unknown reward {name!r}: {preset!r} is not a preset ({', '.join(PRESETS)}); "
+                         f"terms may follow as PRESET+term ({', '.join(TERMS)})")
+    unknown = [t for t in extra if t not in TERMS]
+    if unknown:
+        raise ValueError(f"unknown reward {name!r}: {unknown[0]!r} is not a term ({', '.join(TERMS)})")
+    chosen = set(PRESETS[preset]) | set(extra)
+    return tuple(t for t in TERMS if t in chosen)
 
 
 @dataclasses.dataclass(frozen=True)

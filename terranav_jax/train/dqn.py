@@ -55,7 +55,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from terranav_jax.env import EnvConfig, REWARD_PRESETS, RewardConfig, UGVEnv, make_env
+from terranav_jax.env import EnvConfig, RewardConfig, UGVEnv, make_env, terms_for
 from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
 from terranav_jax.env.vec import VecEnv, VecState
 from terranav_jax.mirror import MIRROR_SUFFIX, mirror_module_input, mirror_permutation, mirror_transitions
@@ -176,7 +176,7 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
     """EnvConfig of a stage: its reward preset (Table II) and the sensors its modalities need
     (sized by the stage's resolved `sensors`, i.e. for its network; see resolve.resolve_sensors)."""
     task = stage.task
-    reward = RewardConfig(terms=REWARD_PRESETS[task.reward], r_goal=task.r_goal, r_overturn=task.r_overturn,
+    reward = RewardConfig(terms=terms_for(task.reward), r_goal=task.r_goal, r_overturn=task.r_overturn,
                           r_pit=task.r_pit, pit_far=task.pit_far)
     sensed = tuple(m for m in stage.task.modalities if m != "pose")
     sensors = None

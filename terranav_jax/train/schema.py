@@ -45,7 +45,7 @@ class TaskConfig:
     scenario: str = "flat_open"  # a shipped scenario name or a YAML path
     scenario_overrides: dict = dataclasses.field(default_factory=dict)  # {dotted.key: value}
     modalities: tuple[str, ...] = ("pose",)
-    reward: str = "R1"  # R1 / R2 / R3 / R (terranav_jax.env.REWARD_PRESETS)
+    reward: str = "R1"  # R1 / R2 / R3 / R, optionally + terms: "R3+col" (env.terms_for)
     r_goal: float = 500.0  # eq. 10: 500 in the pose stage, 1000 later
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     r_pit: float = 0.0  # scale of the shaping away from pits (0 = the paper's reward; RewardConfig)

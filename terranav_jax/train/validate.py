@@ -74,7 +74,7 @@ def _source_stage(path: Path) -> tuple[RunConfig, StageConfig] | None:
 def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: float = 0.6) -> None:
     """Every value check that can be done without compiling anything: each section's own
     (`StageConfig.check`), then those across sections and stages."""
-    from terranav_jax.env import REWARD_PRESETS, ScenarioError, load_scenario
+    from terranav_jax.env import ScenarioError, load_scenario, terms_for
     from terranav_jax.env.model import ModelSpec
 
     if cfg.net_preset not in ("paper", "cpu"):
@@ -100,8 +100,10 @@ def validate(cfg: RunConfig, check_sources: bool = True, memory_limit_frac: floa
                           n_boxes=spec.n_boxes, cell=2 * spec.half_x / (spec.ncol - 1))
         except ScenarioError as e:
             raise ConfigError(f"{p}.task.scenario: {e}") from None
-        if task.reward not in REWARD_PRESETS:
-            raise ConfigError(f"{p}.task.reward: unknown reward {task.reward!r}; choose from {sorted(REWARD_PRESETS)}")
+        try:
+            terms_for(task.reward)
+        except ValueError as e:
+            raise ConfigError(f"{p}.task.reward: {e}") from None
         net_cfg = net_config(cfg, st)
         modules = [m for m in NET_MODULES if m in task.modalities or m == "policy"]
         # across sections
