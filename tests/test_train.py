@@ -722,6 +722,7 @@ def test_stop_at_ends_the_stage_at_the_first_validation_that_reaches_it(tiny, tm
     from terranav_jax.train import run as run_lib
     from terranav_jax.train.keys import validation_key
     from terranav_jax.train.run import run_restarts
+    from terranav_jax.train.selection import BarStop
 
     _, trainer = tiny
     calls, target, val_runs = {}, {}, []
@@ -786,6 +787,30 @@ def test_stop_at_ends_the_stage_at_the_first_validation_that_reaches_it(tiny, tm
         sub = json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text())
         assert {k: v for k, v in sub.items() if k not in clock} == {k: v for k, v in expected[r].items() if k not in clock}
     assert again["restart"] == 1 and again["selected"] == result["selected"]
+    # a Ctrl-C as restart 0 finished evaluating the stop's iteration: it saved there before
+    # restart 1's validation decided the stop (restart 0 has no decision on disk, and no test).
+    # Resumed, it stops where it is (the stage stopped there), never trains past it
+    for d in [run_dir / "a"] + [run_dir / "a" / f"restart_{r}" for r in range(2)]:
+        (d / "done.json").unlink()
+    (run_dir / "a" / "restart_0" / BarStop.FILE).unlink()
+    for r in range(2):
+        evals = run_dir / "a" / f"restart_{r}" / "evals.csv"
+        with evals.open() as f:
+            kept = [row for row in csv.DictReader(f) if row["split"] != "test"]
+        with evals.open("w", newline="") as f:
+            w = csv.DictWriter(f, list(kept[0]))
+            w.writeheader()
+            w.writerows(kept)
+    val_runs.clear()
+    resumed = run_restarts(run_dir, cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    assert val_runs == []  # both validated the stop's iteration before: no validation again
+    assert ckpt_lib.complete_steps(run_dir / "a" / "restart_0" / "checkpoints")[-1] == 3 * CHUNK
+    for r in range(2):
+        sub = json.loads((run_dir / "a" / f"restart_{r}" / "done.json").read_text())
+        assert {k: v for k, v in sub.items() if k not in clock} == {k: v for k, v in expected[r].items() if k not in clock}
+        assert [(e["split"], int(e["iteration"])) for e in rows(run_dir / "a" / f"restart_{r}" / "evals.csv")] == \
+            [("val", CHUNK), ("val", 2 * CHUNK), ("val", 3 * CHUNK), ("test", 3 * CHUNK)]
+    assert resumed["restart"] == 1 and resumed["selected"] == result["selected"]
 
 
 class Concurrency:

@@ -133,6 +133,17 @@ def prepare_stage(run_dir: Path, cfg: RunConfig, index: int, trainer: Trainer | 
     return trainer, state, meta, ckpt
 
 
+def validated_in(evals_csv: Path, iteration: int) -> bool:
+    """Whether evals.csv has a validation row at `iteration`."""
+    import csv
+
+    if not evals_csv.exists():
+        return False
+    with evals_csv.open(newline="") as f:
+        return any(row.get("split") == "val" and float(row.get("iteration") or -1) == iteration
+                   for row in csv.DictReader(f))
+
+
 def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progress: bool = True,
               trainer: Trainer | None = None, restart: int | None = None,
               on_first_chunk: Callable[[], None] | None = None, bar_position: int = 0,
@@ -195,6 +206,11 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     known = files.read_json(stop_file) if sel.stop_at and stop_file.exists() else None  # a stop decided before a crash
     if sel.stop_at and bar_stop is None:
         bar_stop = BarStop([me], *((known["iteration"], known["by"]) if known else ()))
+    if known is None and bar_stop is not None and bar_stop.stop is not None and iteration >= bar_stop.stop:
+        # another restart's validation decided the stop at an iteration this one had evaluated
+        # and saved before a Ctrl-C or a crash (it did not wait to hear): it ends there too
+        known = {"iteration": iteration, "by": bar_stop.by, "validated": validated_in(logger.evals.path, iteration)}
+        files.write_json(stop_file, known)
     stopped = known if known and iteration >= known["iteration"] else None  # ... and saved: nothing left to train
     # the iteration of the last validation run (the final one is skipped when it would repeat it)
     validated_at = stopped["iteration"] if stopped and stopped["validated"] else -1
