@@ -1553,3 +1553,31 @@ def test_runs_that_differ_only_outside_the_programs_share_one_trainer(tmp_path, 
                               net_config(cfg, st))
     assert len(learners._KEPT) == learners.KEEP
     assert learners.make_trainer(cfg.stages[0], net_config(cfg, cfg.stages[0])).chunk is not a.chunk
+
+
+def test_log_lines_from_threads_stay_whole(monkeypatch):
+    """Restarts side by side log from threads: each line reaches stderr whole, even when the
+    stream lets another thread run between writes (a print's text and newline are two)."""
+    import io
+    import sys
+    import threading
+    import time
+
+    from terranav_jax.train.logs import say
+
+    class Yielding(io.StringIO):
+        def write(self, s):
+            time.sleep(0.0005)  # hand the GIL to the other threads between writes
+            return super().write(s)
+
+    out = Yielding()
+    monkeypatch.setattr(sys, "stderr", out)
+    msgs = [f"[stage3_point/restart_{i}] iteration 250: " + "x" * 40 for i in range(4)]
+    threads = [threading.Thread(target=lambda m=m: [say(m) for _ in range(25)]) for m in msgs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    lines = out.getvalue().split("\n")
+    assert lines[-1] == "" and len(lines) == 101
+    assert {line: lines.count(line) for line in set(lines[:-1])} == {m: 25 for m in msgs}

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import csv
 import math
+import sys
+import threading
 from collections import deque
 from pathlib import Path
 
@@ -14,6 +16,17 @@ from terranav_jax.metrics import EXTRA_KEYS, METRIC_KEYS
 from terranav_jax.train import files
 from terranav_jax.train.config import StageConfig
 from terranav_jax.train.dqn import EPISODE_KEYS, REWARD_TERM_KEYS
+
+
+_SAY = threading.RLock()  # reentrant: the Ctrl-C handler may say() while its thread is saying
+
+
+def say(msg: str) -> None:
+    """One whole line to stderr: restarts and stages side by side log from threads, and a
+    print's text and newline are two writes that another thread's line can fall between."""
+    with _SAY:
+        sys.stderr.write(msg + "\n")
+        sys.stderr.flush()
 
 
 ITER_KEYS = ("loss", "q_mean", "epsilon", "reward_mean", "invalid_frac") + REWARD_TERM_KEYS

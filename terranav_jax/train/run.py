@@ -24,7 +24,6 @@ from __future__ import annotations
 import queue
 import shutil
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -45,7 +44,7 @@ from terranav_jax.train.dqn import Trainer, split_params
 from terranav_jax.train.learners import make_trainer
 from terranav_jax.train.evaluate import evaluate_policy, evaluator
 from terranav_jax.train.keys import eval_key, restart_key, screen_key, validation_key
-from terranav_jax.train.logs import StageLogger, describe
+from terranav_jax.train.logs import StageLogger, describe, say
 from terranav_jax.train.rundir import (check_resume_config, check_stage_paths, new_run_dir, source_dir, training_lock,
                                        stage_directory, stage_record)
 from terranav_jax.train.selection import (BarStop, BestParams, best_restart, fewest_successes, reaches_stop_at,
@@ -64,8 +63,8 @@ class StopFlag:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print("\n[train] Ctrl-C: stopping after the current chunk and saving a checkpoint "
-              "(press again to abort without saving)", file=sys.stderr, flush=True)
+        say("\n[train] Ctrl-C: stopping after the current chunk and saving a checkpoint "
+            "(press again to abort without saving)")
 
     def __enter__(self):
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -258,9 +257,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                                  "loss": f"{loss:.3g}", "eps_done": logger.episodes_total}, refresh=False)
                 bar.update(col.chunk_iterations * n_envs)
             else:
-                print(f"[{label}] iteration {iteration}/{col.iterations} ({iteration * n_envs} env steps): "
-                      f"{col.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
-                      f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}", file=sys.stderr, flush=True)
+                say(f"[{label}] iteration {iteration}/{col.iterations} ({iteration * n_envs} env steps): "
+                    f"{col.chunk_iterations * n_envs / dt:.0f} env-steps/s, train success (last 100 episodes) "
+                    f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}")
             if sel.eval_every and iteration % sel.eval_every == 0 and iteration < col.iterations \
                     and sel.eval_episodes:
                 msg, screen, screened = f"[{label}] iteration {iteration}: greedy", None, None
@@ -299,7 +298,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                 if bar is not None:
                     bar.write(msg)
                 else:
-                    print(msg, file=sys.stderr, flush=True)
+                    say(msg)
             if stopped:
                 interrupted = stop.requested  # a Ctrl-C meanwhile: the stop is on disk, the rest on --resume
                 break
@@ -318,11 +317,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             bar_stop.end(me)
     if interrupted:
         logger.close()
-        print(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}",
-              file=sys.stderr, flush=True)
+        say(f"[train] saved {label} at iteration {iteration}; continue with --resume {run_dir}")
         if greedy is not None and greedy.compiling():  # exiting mid-compile aborts the process
-            print("[train] waiting for the evaluation's background compile to finish before exiting",
-                  file=sys.stderr, flush=True)
+            say("[train] waiting for the evaluation's background compile to finish before exiting")
             greedy.wait()
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
@@ -340,8 +337,8 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             trainable, _ = split_params(chosen, trainer.frozen)
             state = trainer.with_params(state, trainable)
             save(iteration)  # the stage's result (what later stages load) holds the selected parameters
-        print(f"[{label}] select_best: parameters of iteration {selected['iteration']} "
-              f"(validation success {selected['success_rate']:.2f})", file=sys.stderr, flush=True)
+        say(f"[{label}] select_best: parameters of iteration {selected['iteration']} "
+            f"(validation success {selected['success_rate']:.2f})")
     if ckpt.latest_step() != iteration:
         save(iteration)
     result = {
@@ -421,7 +418,7 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
                   one(r))
         if result.get("interrupted"):
             return result
-        print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
+        say(f"[train] {describe(result)}")
         if stop.requested and width == 1 and r != pending[-1]:
             return {"stage": stage.name, "interrupted": True, "restart": r}
     results = [files.read_json(d) for d in done]  # as a resumed run reads them (NaN -> null)
@@ -449,8 +446,8 @@ def run_restarts(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, prog
         "train_s": sum(res["train_s"] for res in results),
         "env_steps_all_restarts": sum(res["env_steps"] for res in results),
     })
-    print(f"[{stage.name}] restarts: restart {best} kept (validation success "
-          + ", ".join(f"{res['selected']['success_rate']:.2f}" for res in results) + ")", file=sys.stderr, flush=True)
+    say(f"[{stage.name}] restarts: restart {best} kept (validation success "
+        + ", ".join(f"{res['selected']['success_rate']:.2f}" for res in results) + ")")
     files.write_json(stage_dir / "done.json", out)
     return out
 
@@ -587,7 +584,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
     from are done, `concurrent_stages` at most side by side (the same results as one after
     another: a stage's training depends only on its keys and what it loads)."""
     run_dir = Path(run_dir) if run_dir is not None else new_run_dir(cfg)
-    print(f"[train] run directory: {run_dir}", file=sys.stderr, flush=True)
+    say(f"[train] run directory: {run_dir}")
     check_stage_paths(run_dir, cfg)
     results = {}
     summary_path = run_dir / "summary.json"
@@ -595,7 +592,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
         try:
             results = files.read_json(summary_path).get("stages", {})
         except files.RunFileError as e:
-            print(f"[train] {e}; rebuilding it from the stages' done.json", file=sys.stderr, flush=True)
+            say(f"[train] {e}; rebuilding it from the stages' done.json")
     index = {stage.name: i for i, stage in enumerate(cfg.stages)}
     width = max(stage.selection.concurrent_restarts for stage in cfg.stages)  # progress-bar lines per slot
 
@@ -610,7 +607,7 @@ def run(cfg: RunConfig, run_dir: Path | None = None, progress: bool = True) -> d
 
     def on_result(name, result):
         results[name] = result
-        print(f"[train] {describe(result)}", file=sys.stderr, flush=True)
+        say(f"[train] {describe(result)}")
         files.write_json(summary_path, {"run_dir": str(run_dir), "stages": ordered()})
 
     t_call = time.time()
