@@ -12,8 +12,13 @@ jitted `lax.while_loop`; when an episode ends, its slot takes the next key (at m
 `resets_per_step` slots per step start an episode, in a `lax.cond` that costs nothing when
 none ends), so no slot steps a finished episode while others run, and the loop ends when
 all `n` episodes have ended. Episode i's outcome depends only on its key (each env of a
-vmapped batch steps on its own), so it is the same whichever slot runs it, whatever `slots`,
-and whichever episodes ran before it (`first`: a screen that is the start of a validation).
+vmapped batch steps on its own), so it is the same whichever slot runs it and whichever
+episodes ran before it (`first`: a screen that is the start of a validation). Across slot
+counts that holds in the tests (3 and 7 slots) and on rugged_open at 8, 12 and 16 slots, but
+not bit for bit between far-apart counts: 34 and 100 slots ran the same 100 rugged_open
+episodes in 22,126 and 22,104 steps (87 and 88 successes), as XLA may sum a batched op (a
+matmul) in another order at another batch size and rough ground turns last bits into other
+episodes. Every evaluation of a stage runs at one slot count (one compiled program).
 
 One world per key: episodes start one reset at a time (`lax.map`, and a loop over the slots
 that start), not as a vmapped batch. XLA vectorises a batched reset's arithmetic by the batch's
