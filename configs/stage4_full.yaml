@@ -1,8 +1,8 @@
 # Table II, stage 4 (Pose + Image + Point): rugged terrain with obstacles, R = all five terms
 # (r_goal 1000). The pose, image and point encoders are loaded (stages 1, 2, 3) and frozen:
 # only the policy module (LSTM and dueling heads) trains. Alone, this file starts the policy
-# fresh; add "load.policy=[runs/<run>/stage2_image, runs/<run>/stage3_point]" for the curriculum's
-# warm starts (restart 0 from stage 2's policy, restart 1 from stage 3's).
+# fresh; add "load.policy=runs/<run>/stage3_point" for the curriculum's warm start (both
+# restarts from stage 3's policy).
 #   python -m terranav_jax.train --config configs/stage4_full.yaml \
 #       load.pose=runs/<run>/stage1_pose load.image=runs/<run>/stage2_image load.point=runs/<run>/stage3_point
 name: stage4_full

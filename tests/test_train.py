@@ -466,8 +466,10 @@ def test_should_validate_follows_the_screen():
 
 
 def test_screening_decides_the_validations(tiny, tmp_path):
-    """screen_episodes: a screen on its own episodes before every validation during training;
-    the validation runs only when the screen is within screen_margin of the best so far."""
+    """screen_episodes: a screen on its own episodes before every validation during training and
+    before the last parameters'; the validation runs only when the screen is within
+    screen_margin of the best so far. With nothing kept by the end (every screen under
+    screen_floor), the last parameters are validated whole, so the stage has a result."""
     from terranav_jax.train.keys import screen_key, validation_key
 
     _, trainer = tiny
@@ -477,17 +479,25 @@ def test_screening_decides_the_validations(tiny, tmp_path):
     with (tmp_path / "run" / "a" / "evals.csv").open() as f:
         rows = list(csv.DictReader(f))
     screens = [r for r in rows if r["split"] == "screen"]
-    assert [int(r["iteration"]) for r in screens] == [CHUNK, 2 * CHUNK]  # not the after-loop validation
+    assert [int(r["iteration"]) for r in screens] == [CHUNK, 2 * CHUNK, 3 * CHUNK]  # the last parameters too
     best = None
-    for it in (CHUNK, 2 * CHUNK):
+    for it in (CHUNK, 2 * CHUNK, 3 * CHUNK):
         scr = next(float(r["success_rate"]) for r in screens if int(r["iteration"]) == it)
         val = [float(r["success_rate"]) for r in rows if r["split"] == "val" and int(r["iteration"]) == it]
         assert len(val) == int(best is None or scr >= best)  # margin 0
         if val:
             best = val[0] if best is None else max(best, val[0])
-    assert [int(r["iteration"]) for r in rows if r["split"] == "val"][-1] == 3 * CHUNK  # the last always competes
     # the screen's episodes are their own: a screen repeats on its key, not the validation's
     assert not np.array_equal(np.asarray(screen_key(cfg, 0)), np.asarray(validation_key(cfg, 0)))
+    # nothing succeeds in the tiny scene: under a floor no screen passes, and the last parameters
+    # are validated whole (no screen at the end), so they are the stage's result
+    cfg = tiny_config(tmp_path, iterations=3 * CHUNK, eval_every=CHUNK, eval_episodes=3, select_best=True,
+                      screen_episodes=2, screen_floor=0.5)
+    result = run_stage(tmp_path / "floor", cfg, 0, StopFlag(), progress=False, trainer=trainer)
+    with (tmp_path / "floor" / "a" / "evals.csv").open() as f:
+        rows = [(r["split"], int(r["iteration"]), int(r["episodes"])) for r in csv.DictReader(f)]
+    assert rows == [("screen", CHUNK, 2), ("screen", 2 * CHUNK, 2), ("val", 3 * CHUNK, 3), ("test", 3 * CHUNK, 3)]
+    assert result["selected"]["iteration"] == 3 * CHUNK
 
 
 # An evaluator that compiles nothing, for the stand-in evaluations below: a background compile
@@ -535,14 +545,14 @@ def test_a_screen_inside_the_validation_runs_only_the_rest(tiny, tmp_path, monke
                       screen_episodes=3, screen_margin=1.0, screen_in_validation=True, stop_decided=False)
     run_stage(tmp_path / "in", cfg, 0, StopFlag(), progress=False, trainer=trainer)
     val_key = tuple(np.asarray(validation_key(cfg, 0)).tolist())
-    during = calls[:-2]  # then the last parameters' validation and the test
-    assert [c[1:3] for c in during] == [(3, 0), (5, 3)] * 3  # screen: episodes 0-2; the rest: 3-7
-    assert {c[0] for c in during} == {val_key} and calls[-2][:3] == (val_key, 8, 0)
+    during = calls[:-1]  # then the test
+    assert [c[1:3] for c in during] == [(3, 0), (5, 3)] * 4  # screen: episodes 0-2; the rest: 3-7 (the last too)
+    assert {c[0] for c in during} == {val_key} and calls[-1][0] != val_key and calls[-1][1:3] == (8, 0)
     with (tmp_path / "in" / "a" / "evals.csv").open() as f:
         rows = [r for r in csv.DictReader(f)]
     vals = [r for r in rows if r["split"] == "val"]
     screens = [r for r in rows if r["split"] == "screen"]
-    assert len(vals) == 4 and all(int(r["episodes"]) == 8 for r in vals) and len(screens) == 3
+    assert len(vals) == 4 and all(int(r["episodes"]) == 8 for r in vals) and len(screens) == 4
     for scr, val in zip(screens, vals):
         # the validation pools the screen's 3 episodes with its other 5: 8 outcomes, the screen's first
         s3, s8 = float(scr["success_rate"]) * 3, float(val["success_rate"]) * 8
@@ -1361,10 +1371,11 @@ def test_shipped_sensor_configs_validate():
     assert [s.task.reward for s in cfg.stages] == ["R1", "R2", "R3+col", "R"]
     assert [s.transfer.freeze for s in cfg.stages] == [(), ("pose",), ("pose",), ("pose", "image", "point")]
     assert cfg.stages[3].transfer.load == {"pose": "stage1_pose", "image": "stage2_image", "point": "stage3_point",
-                                  "policy": ["stage2_image", "stage3_point"]}  # one warm start per restart
+                                           "policy": "stage3_point"}  # both restarts from stage 3's policy
     assert [s.transfer.load.get("policy") for s in cfg.stages[:3]] == [None, "stage1_pose", "stage1_pose"]
     assert [cfg.stages[3].for_restart(r).transfer.load["policy"] for r in range(cfg.stages[3].selection.restarts)] \
-        == ["stage2_image", "stage3_point"]
+        == ["stage3_point", "stage3_point"]
+    assert cfg.stages[3].selection.screen_floor == 0.7 and cfg.stages[3].selection.restarts == 2
     assert [s.learner.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
     (five,) = load_config(CONFIG_DIR / "stage5_mixed.yaml", check_sources=False).stages  # stage 4 on a mixture
     assert (five.task.scenario, five.task.reward, five.transfer.freeze) == ("train_mixed", "R", ("pose", "image", "point"))

@@ -195,6 +195,33 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                         max(need - have, 0) if need else 0, first=len(screen_records["success"]),
                         before=screen_records)[1]
 
+    def assess(it, whole_validation=False):
+        """One evaluation point of the parameters at iteration `it`: the screen (with screening),
+        then the validation when the screen passes, offered to select_best; `whole_validation`
+        skips the screen (the stage's last parameters when nothing was kept before them).
+        Returns (the log line, whether a validation ran, whether it reached stop_at)."""
+        msg, screen, screened = f"[{label}] iteration {it}: greedy", None, None
+        if sel.screen_episodes and not whole_validation:
+            screened, screen = evaluate(sel.screen_episodes, validation_key(cfg, index) if
+                                        sel.screen_in_validation else screen_key(cfg, index),
+                                        fewest_successes(stage, best, "screen"))
+            logger.evaluation(it, screen, split="screen")
+            msg += (decided(screen, sel.screen_episodes, "screen")
+                    if screen["episodes"] < sel.screen_episodes else
+                    f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes")
+        if not should_validate(stage, best, screen):  # under the floor, or too far under the best validation
+            n = sel.screen_episodes
+            need = next((s for s in range(n + 1) if screen_passes(stage, best, s / n)), n)
+            return msg + f" (a validation needs {need} of {n} screen successes: no validation)", False, False
+        summary = validate(screened)
+        logger.evaluation(it, summary, split="val")
+        whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
+        kept = whole and best is not None and best.offer(it, summary, state.full_params())
+        msg += ("" if screen is None else ",") + (
+            f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
+            + (" (best so far: kept)" if kept else "") if whole else decided(summary, sel.eval_episodes, "validation"))
+        return msg, True, reaches_stop_at(stage, summary, summary["episodes"])
+
     def decided(summary, num, what):  # an evaluation that stopped early: what it could no longer reach
         return (f" {what} stopped after {summary['episodes']} of {num} episodes (decided: "
                 f"{summary['episodes'] - round(summary['success_rate'] * summary['episodes'])} failures)")
@@ -262,30 +289,9 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
                     f"{logger.train_success:.2f}, eps {metrics['epsilon'][-1]:.2f}")
             if sel.eval_every and iteration % sel.eval_every == 0 and iteration < col.iterations \
                     and sel.eval_episodes:
-                msg, screen, screened = f"[{label}] iteration {iteration}: greedy", None, None
-                reached = False
-                if sel.screen_episodes:
-                    screened, screen = evaluate(sel.screen_episodes, validation_key(cfg, index) if
-                                                sel.screen_in_validation else screen_key(cfg, index),
-                                                fewest_successes(stage, best, "screen"))
-                    logger.evaluation(iteration, screen, split="screen")
-                    msg += (decided(screen, sel.screen_episodes, "screen")
-                            if screen["episodes"] < sel.screen_episodes else
-                            f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes")
-                if should_validate(stage, best, screen):
-                    summary = validate(screened)
-                    logger.evaluation(iteration, summary, split="val")
-                    whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
-                    kept = whole and best is not None and best.offer(iteration, summary, state.full_params())
-                    validated_at, reached = iteration, reaches_stop_at(stage, summary, summary["episodes"])
-                    msg += ("" if screen is None else ",") + (
-                        f" validation success {summary['success_rate']:.2f} over {summary['episodes']} episodes"
-                        + (" (best so far: kept)" if kept else "") if whole else
-                        decided(summary, sel.eval_episodes, "validation"))
-                else:  # under the floor, or too far under the best validation
-                    n = sel.screen_episodes
-                    need = next((s for s in range(n + 1) if screen_passes(stage, best, s / n)), n)
-                    msg += f" (a validation needs {need} of {n} screen successes: no validation)"
+                msg, validated, reached = assess(iteration)
+                if validated:
+                    validated_at = iteration
                 if bar_stop is not None and bar_stop.post(me, iteration, reached, stop):
                     # the stage ends here (this restart's validation reached stop_at, or another's
                     # did at this iteration): the decision first, then the state, so a crash between
@@ -324,13 +330,11 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
         return {"stage": stage.name, "interrupted": True, "iteration": iteration, "restart": restart}
     selected = None
     if best is not None:
-        # the last parameters compete too, on the same validation episodes (unless they were just
-        # validated: a stage stopped at stop_at, where the same validation would repeat itself)
+        # the last parameters compete too, as every evaluation point does: screened, then
+        # validated if the screen passes, or validated whole when nothing was kept before them
+        # (unless they were just validated: a stage stopped at stop_at, where it would repeat)
         if validated_at != iteration:
-            _, summary = evaluate(sel.eval_episodes, validation_key(cfg, index), fewest_successes(stage, best, "val"))
-            logger.evaluation(iteration, summary, split="val")
-            if summary["episodes"] == sel.eval_episodes:  # else decided: it cannot beat the best
-                best.offer(iteration, summary, state.full_params())
+            say(assess(iteration, whole_validation=best.info is None)[0])
         selected = dict(best.info)
         if selected["iteration"] != iteration:
             chosen = jax.tree.map(jnp.asarray, best.restore(jax.device_get(state.full_params())))

@@ -204,7 +204,9 @@ class SelectionConfig:
     on `screen_episodes` separate SCREENING episodes, and the full validation runs only when
     the screen's success rate is at least the best validation so far minus `screen_margin`, and
     at least `screen_floor` (our addition: parameters that fail most of a screen are not worth
-    a validation; the stage's last parameters are always validated, so a stage has a result).
+    a validation). The stage's last parameters are an evaluation point like the others: screened,
+    then validated if the screen passes, or validated whole when nothing was kept before them, so
+    a stage always has a result.
     With `screen_in_validation` (our addition) the screen's episodes are the validation's first
     `screen_episodes` instead of episodes of their own, so a validation after a screen runs only
     the rest and pools both: the same validation, without running the screen's episodes twice.
