@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from terranav_jax.compilation_cache import enable_compilation_cache
+from terranav_jax import xla_options
 
 MODES = ("physics", "depth", "points", "full")
 TRAIN_STAGES = {"pose": "stage1_pose.yaml", "full": "stage4_full.yaml"}
@@ -142,10 +143,10 @@ def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
         act_sh = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec(None, sharding.DATA))
         vec_sh = VecState(env=env_sh, pool=sharding.replicated(mesh))
         reset = jax.jit(venv.reset, out_shardings=vec_sh)
-        chunk = jax.jit(run, donate_argnums=0, in_shardings=(vec_sh, act_sh), out_shardings=vec_sh)
+        chunk = xla_options.jit(run, donate_argnums=0, in_shardings=(vec_sh, act_sh), out_shardings=vec_sh)
         put = lambda a: sharding.put(a, act_sh)  # noqa: E731
     else:
-        reset, chunk, put = jax.jit(venv.reset), jax.jit(run, donate_argnums=0), jnp.asarray
+        reset, chunk, put = jax.jit(venv.reset), xla_options.jit(run, donate_argnums=0), jnp.asarray
     t0 = time.perf_counter()
     state = jax.block_until_ready(reset(jax.random.PRNGKey(seed)))
     reset_s = time.perf_counter() - t0  # compile + one reset

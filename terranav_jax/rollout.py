@@ -61,6 +61,7 @@ import jax.numpy as jnp
 
 from terranav_jax.env.rewards import TERMS
 from terranav_jax.metrics import OUTCOMES, STUCK_PROGRESS, STUCK_WINDOW
+from terranav_jax import xla_options
 
 FLAGS = OUTCOMES + ("strike",)  # the per-episode booleans of a record: how it ended, and a chassis strike
 REWARD_TERMS = tuple(f"r_{t}" for t in TERMS)  # r_dis, r_target, r_obs, r_col, r_rp
@@ -198,4 +199,4 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         traj = jnp.where((steps[None, :] > length[:, None])[:, :, None], last, out["traj"])
         return rec, traj, out["worlds"], out["t"]
 
-    return jax.jit(run)
+    return xla_options.jit(run)

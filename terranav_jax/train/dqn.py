@@ -63,6 +63,7 @@ from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, f
 from terranav_jax.nets.qnet import OBS_KEY
 from terranav_jax.train import replay, sharding
 from terranav_jax.train.config import StageConfig
+from terranav_jax import xla_options
 
 # Per-env metrics reported every iteration (the host turns done & valid into episode rows).
 EPISODE_KEYS = ("success", "collision", "overturn", "timeout", "out_of_bounds", "blowup",
@@ -427,14 +428,14 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env: UGVEnv | None = None
         return jax.lax.scan(iteration, state, None, length=stage.collection.chunk_iterations)
 
     if mesh is None:
-        chunk = jax.jit(_chunk, donate_argnums=0)
+        chunk = xla_options.jit(_chunk, donate_argnums=0)
         init_jit = jax.jit(init)
 
         def shard(state):
             return jax.device_put(state)
     else:
         # metrics come back replicated (small), so the host can read them on every process
-        chunk = jax.jit(_chunk, donate_argnums=0, in_shardings=(shardings,),
+        chunk = xla_options.jit(_chunk, donate_argnums=0, in_shardings=(shardings,),
                         out_shardings=(shardings, sharding.replicated(mesh)))
         init_jit = jax.jit(init, out_shardings=shardings)
 

@@ -43,6 +43,7 @@ from terranav_jax.env.vec import VecEnv, VecState
 from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, feature_shapes
 from terranav_jax.nets.qnet import OBS_KEY
 from terranav_jax.train.config import StageConfig
+from terranav_jax import xla_options
 from terranav_jax.train.dqn import (Trainer, epsilon, fresh_params, make_stage_env, push_features, split_calls,
                                     split_params, step_metrics, whole_stage)
 
@@ -201,7 +202,7 @@ def make_train(stage: StageConfig, net_cfg: NetConfig, env=None, devices=None) -
         state, metrics = jax.lax.scan(rollout, state, None, length=col.chunk_iterations // T)
         return state, jax.tree.map(lambda x: x.reshape((col.chunk_iterations,) + x.shape[2:]), metrics)
 
-    chunk = jax.jit(_chunk, donate_argnums=0)
+    chunk = xla_options.jit(_chunk, donate_argnums=0)
     init_jit = jax.jit(init)
     update_jit = jax.jit(update)
 
