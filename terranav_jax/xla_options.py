@@ -5,10 +5,14 @@ batched dots (10 x 10 mass matrices, 64-row contact Jacobians, Newton's line sea
 those XLA's own emitter is faster. Measured on the 2-core CPU machine, each pair compiled and
 timed in one process, interleaved (docs/experiments.md, 2026-12-24 morning): a 32-env MJX
 physics step 3.9 -> 3.0 ms, the stage-4 env step (50 x 50 depth + 64 points) 40.4 -> 34.3 ms,
-the training chunks of stages 2 / 3 / 4 1.28x / 1.16x / 1.22x the env-steps/s. Every heavy
-program of the project (training chunks, rollouts, the env's own jitted step and reset, the
-benchmark) compiles through `jit` below, so they all round alike. On other backends nothing is
-set. The option is a per-program compiler option, so nothing changes for a user's own programs.
+the training chunks of stages 2 / 3 / 4 1.28x / 1.16x / 1.22x the env-steps/s (stage 1's, big
+dense batches, unchanged). On other backends nothing is set.
+
+The heavy top-level programs compile through `jit` below: the training chunks (train/dqn.py,
+train/pqn.py), the rollout of every evaluation (rollout.py) and the benchmark's env loop. JAX
+takes compiler options only on a top-level jit, so the env's own jitted reset and step
+(called inside those programs) keep plain `jax.jit`; called alone, one env at a time, they
+compile with XLA's defaults. A user's own programs are untouched.
 """
 
 from __future__ import annotations

@@ -45,3 +45,12 @@ def test_the_decorator_forms_keep_jit_arguments_and_a_callers_options():
     f = xla_options.jit(batched_small_dots, compiler_options={"xla_backend_optimization_level": 0})
     assert "__ynn_fusion" not in f.lower(m, v).compile().as_text()
     chex.assert_trees_all_close(f(m, v), jax.jit(batched_small_dots)(m, v), rtol=1e-5, atol=1e-5)
+
+
+def test_a_plain_jit_inside_runs_under_the_options():
+    """The env's jitted reset and step are plain `jax.jit`s called inside the project's programs."""
+    inner = jax.jit(batched_small_dots)
+    outer = xla_options.jit(lambda m, v: inner(m, v)[1] + 1.0)
+    m, v = _args()
+    assert "__ynn_fusion" not in outer.lower(m, v).compile().as_text()
+    chex.assert_trees_all_close(outer(m, v), jax.jit(batched_small_dots)(m, v)[1] + 1.0, rtol=1e-5, atol=1e-5)

@@ -30,7 +30,6 @@ from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain
 from terranav_jax.env.sensors.collision import reading_range
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
-from terranav_jax import xla_options
 
 HISTORY = 10  # frames kept so that t-9, t-6, t-3, t can be read (eq. 5)
 FRAME_LAGS = (9, 6, 3, 0)  # earliest first, newest last
@@ -426,16 +425,16 @@ class UGVEnv:
 
 
 # The traced programs of UGVEnv (see "identity" above): static in the env, so one trace per equal env.
-@functools.partial(xla_options.jit, static_argnums=0)
+@functools.partial(jax.jit, static_argnums=0)
 def _reset_own(env: UGVEnv, key) -> State:
     return env._reset(key, env.params)
 
 
-@functools.partial(xla_options.jit, static_argnums=0)
+@functools.partial(jax.jit, static_argnums=0)
 def _reset_with(env: UGVEnv, key, params) -> State:
     return env._reset(key, params)
 
 
-@functools.partial(xla_options.jit, static_argnums=0)
+@functools.partial(jax.jit, static_argnums=0)
 def _transition(env: UGVEnv, state: State, action) -> State:
     return env._transition(state, action)
