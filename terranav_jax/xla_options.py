@@ -5,8 +5,9 @@ batched dots (10 x 10 mass matrices, 64-row contact Jacobians, Newton's line sea
 those XLA's own emitter is faster. Measured on the 2-core CPU machine, each pair compiled and
 timed in one process, interleaved (docs/experiments.md, 2026-12-24 morning): a 32-env MJX
 physics step 3.9 -> 3.0 ms, the stage-4 env step (50 x 50 depth + 64 points) 40.4 -> 34.3 ms,
-the training chunks of stages 2 / 3 / 4 1.28x / 1.16x / 1.22x the env-steps/s (stage 1's, big
-dense batches, unchanged). On other backends nothing is set.
+the training chunks of stages 2 / 3 / 4 1.28x / 1.16x / 1.07-1.22x the env-steps/s alone
+(stage 4's two side by side, as the restarts run, 1.12-1.13x; stage 1's big dense batches
+unchanged; `benchmarks/xla_options_ab.py`). On other backends nothing is set.
 
 The heavy top-level programs compile through `jit` below: the training chunks (train/dqn.py,
 train/pqn.py), the rollout of every evaluation (rollout.py) and the benchmark's env loop. JAX
