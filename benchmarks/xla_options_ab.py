@@ -6,7 +6,7 @@ copies side by side in two threads, as the curriculum runs its restarts.
 
 Each variant runs 3 rounds of one chunk (the config's chunk_iterations) from the same state,
 after a warm-up chunk that fills the replay; prints env-steps/s (both threads together for the
-pair), median and all rounds.
+pair), median and all rounds; first, each variant's compile time.
 """
 
 import statistics
@@ -32,7 +32,11 @@ def main(path: str = "configs/stage4_full.yaml", num_envs: int | None = None) ->
     trainer = make_trainer(stage, net_config(cfg, stage), devices=None, keep=False)
     state = jax.block_until_ready(trainer.init_state(jax.random.PRNGKey(0)))
     lowered = trainer.chunk.lower(state)
-    progs = {"xla_defaults": lowered.compile(), "xla_options": lowered.compile(compiler_options=options)}
+    progs = {}
+    for name, opts in (("xla_defaults", {}), ("xla_options", options)):
+        t0 = time.perf_counter()
+        progs[name] = lowered.compile(compiler_options=opts)
+        print(f"{path} {n} envs, {name:12s}: compiled in {time.perf_counter() - t0:5.1f} s", flush=True)
     copy = jax.jit(lambda s: jax.tree_util.tree_map(lambda x: x.copy(), s))
     state, _ = jax.block_until_ready(progs["xla_defaults"](state))  # fills the replay, starts learning
     for lanes in (1, 2):
