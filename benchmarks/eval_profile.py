@@ -7,10 +7,11 @@ Times (ms per loop step of the whole batch of `slots` envs, second call after th
 
 * the queue rollout (`terranav_jax.rollout`, the trainer's evaluation program) over
   `--episodes` episodes, and over `--slots` episodes (one wave: no slot takes a new episode);
-* a jitted `lax.scan` of 50 greedy steps (Q network + `env.transition`) of fresh episodes, the
-  same work without the queue's bookkeeping;
+* a jitted `lax.scan` of 50 greedy steps (Q network on the raw 4-frame stacks +
+  `env.transition`) of fresh episodes, the work without the queue's bookkeeping;
 * one greedy transition from the first frame of fresh episodes (standing wheels), the Q
-  network alone (the raw 4-frame stack), and one episode start (`env.reset`) of 1, slots/4 and
+  network alone (on the raw 4-frame stack, and on per-frame features: only the newest frame
+  encoded, as the rollout runs it), and one episode start (`env.reset`) of 1, slots/4 and
   slots episodes.
 
 So the gap between the rollout and the greedy scan is the queue's cost, and the gap between
@@ -27,10 +28,12 @@ import jax.numpy as jnp
 
 from terranav_jax.env.scenario import load_scenario
 from terranav_jax.env.ugv_env import UGVEnv
+from terranav_jax.frame_features import FeatureQ
 from terranav_jax.nets import QNetwork
 from terranav_jax.policies import checkpoint_policy, find_stage
 from terranav_jax.train.evaluate import Evaluator
 from terranav_jax.train.resolve import net_config
+from terranav_jax import xla_options
 
 
 def timed(fn, *args, repeat: int = 1):
@@ -57,8 +60,10 @@ def main() -> None:
     net = QNetwork(net_config(cfg, stage))
     params = policy.params
 
+    fq = FeatureQ(net)
+
     def q(p, obs):
-        return net.apply({"params": p}, {k: obs[k] for k in policy.obs_keys})
+        return fq(p, obs)
 
     def greedy_step(state, p):
         action = jnp.argmax(q(p, state.obs), axis=-1).astype(jnp.int32)
@@ -76,13 +81,16 @@ def main() -> None:
         print(f"  rollout, {n} episodes: {dt:.2f} s, {int(loop_steps)} loop steps, "
               f"{dt / int(loop_steps) * 1e3:.1f} ms a step, {useful / dt:.0f} episode steps/s")
 
-    scan = jax.jit(lambda s, p: jax.lax.scan(lambda s, _: (greedy_step(s, p), None), s, None, length=50)[0])
+    scan = xla_options.jit(lambda s, p: jax.lax.scan(lambda s, _: (greedy_step(s, p), None), s, None, length=50)[0])
     dt, _ = timed(scan, states, params)
     print(f"  scan of 50 greedy steps:           {dt / 50 * 1e3:.1f}")
-    dt, _ = timed(jax.jit(greedy_step), states, params, repeat=10)
+    dt, _ = timed(xla_options.jit(greedy_step), states, params, repeat=10)
     print(f"  greedy step from the first frame:  {dt * 1e3:.1f}")
-    dt, _ = timed(jax.jit(q), params, states.obs, repeat=10)
+    dt, _ = timed(xla_options.jit(q), params, states.obs, repeat=10)
     print(f"  Q network (4-frame stack):          {dt * 1e3:.1f}")
+    memory = fq.init_memory(S)
+    dt, _ = timed(xla_options.jit(fq.step), params, states.obs, states.info["step"], memory, repeat=10)
+    print(f"  Q network (newest frame encoded):   {dt * 1e3:.1f}")
     for r in sorted({1, max(1, S // 4), S}):
         dt, _ = timed(start, jax.random.split(jax.random.PRNGKey(1), r), repeat=5)
         print(f"  env.reset x {r}:{' ' * (22 - len(str(r)))}{dt * 1e3:.1f}")

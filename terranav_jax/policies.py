@@ -29,7 +29,9 @@ class EvalError(ValueError):
 class Policy:
     """What the rollout needs: `apply(params, obs, key, actions) -> q (B, A)`; argmax is taken.
 
-    `obs` is the batched observation dict of the env, `actions` the (A, 2) action table.
+    `obs` is the batched observation dict of the env, `actions` the (A, 2) action table. A
+    trained network's `apply` is a `frame_features.FeatureQ`, which the rollout also steps with
+    a memory of per-frame features (each frame encoded once).
     """
 
     name: str  # greedy | random | straight
@@ -188,11 +190,11 @@ def checkpoint_policy(checkpoint, stage: str | None = None, reward: str | None =
         params = ckpt_lib.load_params(stage_dir)
     except (ckpt_lib.CheckpointError, FileNotFoundError, ValueError, KeyError) as e:
         raise EvalError(f"--checkpoint {checkpoint}: cannot read the parameters of {stage_dir}: {e}") from None
+    from terranav_jax.frame_features import FeatureQ
+
     net = QNetwork(net_cfg)
     keys = tuple(observation_shapes(net_cfg))
-
-    def greedy(p, obs, key, actions):
-        return net.apply({"params": p}, {k: obs[k] for k in keys})
+    greedy = FeatureQ(net)  # Q of the raw stacks; the rollout encodes each frame once (its memory path)
 
     return Policy(name="greedy", variant=variant_name(net_cfg), apply=greedy, params=params, obs_keys=keys,
                   env_config=env_cfg, cache_key=("greedy", net_cfg), checkpoint=str(stage_dir), stage=st.name,

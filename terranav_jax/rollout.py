@@ -5,7 +5,8 @@
                                            stop_stuck=False, need=0)
 
 Episode i starts from `env.reset(keys[i], scenario_params with lane = lanes[i])` (lane -1: the
-scenario draws it) and runs greedy steps (argmax of `q_fn(params, obs, key, actions)`) with
+scenario draws it) and runs greedy steps (argmax of `q_fn(params, obs, key, actions)`, or of a
+`q_fn` with a memory: see "Frame features" below) with
 `env.transition` until its first `done` (the env's own rules: success, collision, overturn,
 out of bounds, blow-up, or its scenario's max_steps). `slots` envs step together in one
 jitted `lax.while_loop`; when an episode ends, its slot takes the next key (at most
@@ -43,6 +44,13 @@ reference is the distance when the last such gain happened (the start distance a
 record `stuck` says whether the episode was stuck when it ended, so a timeout says whether the
 vehicle was stuck or only slow. With `stop_stuck` (traced: the same program either way) a stuck
 episode ends there, as a failure with none of the env's outcome flags.
+
+Frame features: a `q_fn` with `init_memory(slots)` and `step(params, obs, step, memory) -> (q,
+memory)` (`frame_features.FeatureQ`, the greedy policy of a QNetwork) carries its memory through
+the loop, one entry per slot: the feature histories of its stacked modules, so that each frame
+is encoded once, when observed, instead of four times in the frame stack. Each slot's
+observation passes through `step` once per loop step with the env's `info["step"]` (0 restarts
+the slot's history when it takes a new episode).
 
 Records (per episode, arrays of `capacity`; entries >= n are zero): the outcome flags
 (`FLAGS`), stuck, episode_return, episode_length (steps), travelled (m), speed_mean (m/s),
@@ -85,6 +93,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
     K = int(min(keep, E))
     T = int(max_steps if max_steps is not None else env.scenario.max_steps)
     R = int(max(1, min(S, resets_per_step or -(-S // 4))))
+    with_memory = callable(getattr(q_fn, "step", None)) and callable(getattr(q_fn, "init_memory", None))
 
     def first_state(key, lane, sparams):
         return env.reset(key, sparams.replace(lane=lane))
@@ -115,7 +124,8 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         ref, since = states.metrics["distance_to_goal"], jnp.zeros((S,), jnp.int32)
         carry = dict(states=states, ep=ep, waiting=jnp.zeros((S,), bool), next_ep=jnp.minimum(n, S), rec=rec,
                      ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=jnp.zeros((), jnp.int32),
-                     failed=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32), key=pkey)
+                     failed=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32), key=pkey,
+                     memory=q_fn.init_memory(S) if with_memory else ())
         # every episode ends within its max_steps; slots waiting for a reset slot add a few steps
         limit = (E // S + 2) * (T + 1) + E
 
@@ -125,7 +135,12 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
         def body(c):
             states, ep = c["states"], c["ep"]
             key, k_act = jax.random.split(c["key"])
-            action = jnp.argmax(q_fn(params, states.obs, k_act, env.actions), axis=-1).astype(jnp.int32)
+            memory = c["memory"]
+            if with_memory:
+                q, memory = q_fn.step(params, states.obs, states.info["step"], memory)
+            else:
+                q = q_fn(params, states.obs, k_act, env.actions)
+            action = jnp.argmax(q, axis=-1).astype(jnp.int32)
             new = jax.vmap(env.transition)(states, action)
             m = new.metrics
             live = ep >= 0
@@ -187,7 +202,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
             return dict(states=states, ep=ep, waiting=need & ~take & (left > 0), next_ep=c["next_ep"] + n_take, rec=r,
                         ref=ref, since=since, acc=acc, traj=traj, worlds=worlds, done_count=c["done_count"] + jnp.sum(ends, dtype=jnp.int32),
                         failed=c["failed"] + jnp.sum(ends & ~(m["success"] & new.done), dtype=jnp.int32),
-                        t=c["t"] + 1, key=key)
+                        t=c["t"] + 1, key=key, memory=memory)
 
         out = jax.lax.while_loop(cond, body, carry)
         rec = dict(out["rec"])

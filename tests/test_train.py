@@ -404,6 +404,59 @@ def test_queue_evaluation_equals_one_env_per_episode(rollouts):
             assert stopped["timeout"][i] == (alone["timeout"][i] and ended_by_env)
 
 
+def test_feature_q_steps_equal_the_raw_frame_stacks(tiny):
+    """FeatureQ's memory path (each frame encoded once, the stack read from a feature history)
+    gives the raw 4-frame stack's Q at every step of episodes of 3 envs that start at different
+    steps (a fresh episode repeats its first frame, by the env's history rule)."""
+    from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
+    from terranav_jax.frame_features import FeatureQ
+
+    _, trainer = tiny
+    fq = FeatureQ(trainer.net)
+    params = trainer.net.init(jax.random.PRNGKey(1), {"pose": jnp.zeros((1, 4, 4))})["params"]
+    frames = np.random.default_rng(0).normal(size=(25, 3, 4)).astype(np.float32)
+    starts = {0: [0, 0, 0], 7: [1], 12: [0, 2], 21: [2]}  # step at which each env's episode (re)starts
+    step = np.zeros(3, np.int32)
+    history = np.zeros((3, HISTORY, 4), np.float32)
+    memory = fq.init_memory(3)
+    run = jax.jit(fq.step)
+    for t in range(25):
+        for e in starts.get(t, []):
+            step[e] = 0
+        for e in range(3):  # the env's own history rule (UGVEnv._reset / _transition)
+            history[e] = frames[t, e] if step[e] == 0 else history[e]
+            history[e, step[e] % HISTORY] = frames[t, e]
+        obs = {"pose": jnp.asarray(history[np.arange(3)[:, None], (step[:, None] - np.asarray(FRAME_LAGS)) % HISTORY])}
+        q_mem, memory = run(params, obs, jnp.asarray(step), memory)
+        chex.assert_trees_all_close(q_mem, fq(params, obs), atol=1e-5, rtol=1e-5)
+        step += 1
+    assert fq == FeatureQ(trainer.net) and hash(fq) == hash(FeatureQ(trainer.net))
+
+
+def test_the_rollout_encodes_each_frame_once_with_the_same_records(rollouts):
+    """The queue rollout with FeatureQ steps its memory path (a FeatureQ whose stateless call
+    fails would not trace otherwise) and gives the raw stacks' records on the same episodes."""
+    from terranav_jax.frame_features import FeatureQ
+    from terranav_jax.rollout import make_rollout
+
+    trainer, run, W, P = rollouts
+
+    class MemoryOnly(FeatureQ):
+        def __call__(self, *args, **kwargs):
+            raise AssertionError("the rollout called the raw frame stacks")
+
+    fn = make_rollout(trainer.env, MemoryOnly(trainer.net), capacity=7, slots=3, resets_per_step=1, stuck_window=W,
+                      stuck_progress=P)
+    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]  # as `rollouts`
+    keys, lanes = jax.random.split(jax.random.PRNGKey(8), 7), jnp.full((7,), -1, jnp.int32)
+    rec, _, _, _ = fn(params, keys, lanes, jnp.int32(7), trainer.env.params, jax.random.PRNGKey(0),
+                      jnp.asarray(False), jnp.int32(0))
+    raw, _, _, _ = run("queue", 7)
+    assert raw["finished"].all() and (raw["episode_length"] > 10).any()  # longer than the history: it wraps
+    for k in raw:
+        np.testing.assert_allclose(np.asarray(rec[k]), raw[k], rtol=1e-5, atol=1e-5, err_msg=k)
+
+
 def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
     """select_best: validation evals during training, the best one's parameters become the
     stage's final checkpoint, and the final (test) evaluation runs on other episodes."""

@@ -58,6 +58,7 @@ from flax import struct
 from terranav_jax.env import EnvConfig, RewardConfig, UGVEnv, make_env, terms_for
 from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
 from terranav_jax.env.vec import VecEnv, VecState
+from terranav_jax.frame_features import push_features
 from terranav_jax.mirror import MIRROR_SUFFIX, mirror_module_input, mirror_permutation, mirror_transitions
 from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, feature_shapes
 from terranav_jax.nets.qnet import OBS_KEY
@@ -144,16 +145,6 @@ def step_metrics(m: dict, reward, eps) -> dict:
         "invalid_frac": 1.0 - jnp.mean(valid.astype(jnp.float32)),
         **{k: jnp.sum(jnp.where(valid, m[k], 0.0)) / n_valid for k in REWARD_TERM_KEYS},
     }
-
-
-def push_features(history, features, step):
-    """(history, stacked): the newest frame's features (N, F) written into the feature history
-    (N, HISTORY, F) at each env's step, and the stack of frames t-9, t-6, t-3, t read from it
-    (N, 4, F), by the env's history rule (a fresh episode repeats its first frame)."""
-    put = history.at[jnp.arange(history.shape[0]), step % HISTORY].set(features)
-    history = jnp.where((step == 0)[:, None, None], features[:, None, :], put)
-    lags = jnp.asarray(FRAME_LAGS, jnp.int32)
-    return history, jnp.take_along_axis(history, ((step[:, None] - lags[None, :]) % HISTORY)[:, :, None], 1)
 
 
 def epsilon(stage: StageConfig, env_steps):

@@ -2,7 +2,8 @@
 
 The episodes run through the project's one rollout (`terranav_jax.rollout`: a queue of episode
 keys over a fixed number of env slots, in one jitted `lax.while_loop`); episode i starts from
-`split(key, num_episodes)[i]`. The greedy policy is argmax of Q over the lattice actions.
+`split(key, num_episodes)[i]`. The greedy policy is argmax of Q over the lattice actions; a
+QNetwork's Q comes from per-frame features (`frame_features.FeatureQ`: each frame encoded once).
 
 The compiled rollout is cached per (env, net, capacity, slots), and the episode count is
 traced: a stage's screens, validations and test evaluation (`capacity` = its eval_episodes)
@@ -43,11 +44,16 @@ class Evaluator:
     optional ahead-of-time compile in a thread."""
 
     def __init__(self, env, net, capacity: int, slots: int | None = None):
+        from terranav_jax.frame_features import FeatureQ
+        from terranav_jax.nets import QNetwork
+
         net = _as_module(net)
         keys = _observation_keys(net)
 
-        def q_fn(params, obs, key, actions):
+        def raw_q(params, obs, key, actions):
             return net.apply({"params": params}, obs if keys is None else {k: obs[k] for k in keys})
+
+        q_fn = FeatureQ(net) if isinstance(net, QNetwork) else raw_q  # FeatureQ: each frame encoded once
 
         self.env = env
         self.capacity = int(capacity)

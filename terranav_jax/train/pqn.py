@@ -44,8 +44,9 @@ from terranav_jax.nets import STACKED, NetConfig, QNetwork, dummy_observation, f
 from terranav_jax.nets.qnet import OBS_KEY
 from terranav_jax.train.config import StageConfig
 from terranav_jax import xla_options
-from terranav_jax.train.dqn import (Trainer, epsilon, fresh_params, make_stage_env, push_features, split_calls,
-                                    split_params, step_metrics, whole_stage)
+from terranav_jax.frame_features import push_features
+from terranav_jax.train.dqn import (Trainer, epsilon, fresh_params, make_stage_env, split_calls, split_params,
+                                    step_metrics, whole_stage)
 
 
 @struct.dataclass
