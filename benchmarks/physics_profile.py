@@ -5,7 +5,7 @@ wheel collider; `iterations` overrides the Newton solver's maximum iterations (a
 
 Each part is timed as a jitted `lax.scan` of 50 calls on a batch 20 physics steps after reset
 (wheels driving, contacts active), best of three runs after the compile, in ms per physics step
-for the whole batch: kinematics; + collision; fwd_position (+ com, inertia, factorisation,
+for the whole batch, compiled as the env's programs are (`xla_options`): kinematics; + collision; fwd_position (+ com, inertia, factorisation,
 constraint rows); + velocity, actuation and smooth acceleration; forward (+ the constraint
 solver); step (+ integration). Uses MJX internals (mujoco.mjx._src), pinned with mujoco-mjx.
 """
@@ -21,6 +21,7 @@ from mujoco.mjx._src import forward as F
 
 from terranav_jax.env import EnvConfig, make_env
 from terranav_jax.env.vec import VecEnv
+from terranav_jax import xla_options
 
 STEPS = 50
 
@@ -50,7 +51,7 @@ def main(n: int = 256, iterations: int = 4) -> None:
 
     def scan(fn, length):
         step = jax.vmap(lambda d, h: fn(model.replace(hfield_data=h), d))
-        return jax.jit(lambda data: jax.lax.scan(lambda d, _: (step(d, hdata), None), data, None, length=length)[0])
+        return xla_options.jit(lambda data: jax.lax.scan(lambda d, _: (step(d, hdata), None), data, None, length=length)[0])
 
     data = jax.vmap(lambda d: d.replace(ctrl=jnp.full_like(d.ctrl, 5.0)))(state.data)
     data = jax.block_until_ready(scan(mjx.step, 20)(data))

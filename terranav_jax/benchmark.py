@@ -11,7 +11,11 @@ auto-reset, in a jitted scan as the training chunk runs it), the peak host memor
 high-water mark is reset before each row) and, where the backend reports it, the device's
 peak bytes in use. The reference is the same vehicle on the same terrains stepped by native
 MuJoCo C through `mujoco.rollout` with one thread per core, fed from `env.to_mujoco`, with
-the wheel targets held constant (open loop: rollout has no controller callback).
+the wheel targets held constant (open loop: rollout has no controller callback). Every env
+row, even `physics`, also casts the collision camera's band for d_obs (the termination and
+reward input of every stage), which native does not; so beside native the `physics` mode
+also times MJX's physics alone (`physics alone`: the control period's substeps with the
+drive loop, nothing else), the like-for-like ratio.
 
 Training (`--train`): the jitted `chunk` of `make_train` for the shipped pose stage
 (configs/stage1_pose.yaml) and the full pose + image + point stage (configs/stage4_full.yaml,
@@ -162,6 +166,34 @@ def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
 
+def time_physics_alone(env, n: int, steps: int, seed: int = 0) -> dict:
+    """Env-steps/s of MJX's physics alone, the work that the native row times: each control
+    period's substeps (the drive loop's wheel targets and `mjx.step`) on the same N worlds as
+    `time_mjx`'s (its reset key), random lattice actions, no sensing (so no d_obs camera band),
+    reward, termination or reset, on one device. The env rows add those to this."""
+    from terranav_jax.env.vec import VecEnv
+
+    states = jax.block_until_ready(jax.jit(VecEnv(env, n).reset)(jax.random.PRNGKey(seed))).env
+    hdata = jax.vmap(lambda w: (w.hf.z / w.hf.z_max).ravel())(states.info["world"])
+    actions = jnp.asarray(np.asarray(jax.random.randint(jax.random.PRNGKey(seed + 1), (steps, n), 0, env.num_actions)))
+
+    def period(carry, action):
+        data, integral = carry
+        return jax.vmap(env.physics)(data, hdata, jax.vmap(env.command)(action), integral), None
+
+    run = xla_options.jit(lambda data, integral: jax.lax.scan(period, (data, integral), actions)[0])
+    start = (states.data, states.info["drive_integral"])
+    t0 = time.perf_counter()
+    jax.block_until_ready(run(*start))
+    compile_s = time.perf_counter() - t0  # compile + one run
+    t0 = time.perf_counter()
+    data, _ = jax.block_until_ready(run(*start))
+    wall = time.perf_counter() - t0
+    assert bool(jnp.all(jnp.isfinite(data.qpos)))
+    return {"mode": "physics alone", "n": n, "devices": 1, "compile_s": compile_s, "env_steps_per_s": n * steps / wall,
+            "wall_s": wall}
+
+
 def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None, min_s: float = 1.0) -> dict:
     """Native MuJoCo C on the same worlds, all cores, open-loop constant wheel targets, with the
     same model (solver settings included). The rollout of `steps` control steps is repeated until
@@ -290,6 +322,10 @@ def markdown(out: dict) -> str:
             lines.append(f"| {r['mode']} | {r['n']} | {r['devices']} | {_f(r['env_steps_per_s'])} "
                          f"| {_f(r['compile_s'], '.1f')} | {_f(r['peak_rss_mib'])} | {_f(r['device_peak_mib'])} "
                          f"| {_f(ratio, '.2f')} |")
+        for r in out.get("physics_alone", []):
+            ratio = r["env_steps_per_s"] / native[r["n"]]["env_steps_per_s"] if r["n"] in native else None
+            lines.append(f"| physics alone (MJX step, no d_obs) | {r['n']} | {r['devices']} | {_f(r['env_steps_per_s'])} "
+                         f"| {_f(r['compile_s'], '.1f')} | - | - | {_f(ratio, '.2f')} |")
         for n, r in sorted(native.items()):
             lines.append(f"| native MuJoCo ({r['threads']} threads) | {n} | - | {_f(r['env_steps_per_s'])} "
                          f"| - | - | - | 1.00 |")
@@ -402,7 +438,7 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     out = {"host": platform.node(), "device": device.device_kind, "platform": device.platform,
            "device_count": len(jax.devices()), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-           "steps": args.steps, "wheel_contact": args.wheel_contact, "results": [], "native": [], "training": []}
+           "steps": args.steps, "wheel_contact": args.wheel_contact, "results": [], "physics_alone": [], "native": [], "training": []}
     print(markdown(out).splitlines()[0], flush=True)
     native = {}
     for mode in modes:
@@ -413,7 +449,11 @@ def main(argv=None) -> int:
             out["results"].append({"mode": mode, "n": n, **r})
             print(f"  {mode:8s} N={n:5d} on {r['devices']} device(s)  {r['env_steps_per_s']:9.0f} env-steps/s  "
                   f"compile {r['compile_s']:6.1f}s  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
-            if mode == "physics" and not args.no_native:
+            if mode == "physics" and not args.no_native:  # like for like: physics against physics
+                alone = time_physics_alone(env, n, args.steps)
+                out["physics_alone"].append(alone)
+                print(f"  physics alone N={n:5d} on 1 device(s)  {alone['env_steps_per_s']:9.0f} env-steps/s  "
+                      f"compile {alone['compile_s']:6.1f}s", flush=True)
                 native[n] = {"n": n, **time_native(env, n, args.steps)}
     out["native"] = list(native.values())
     if args.train:

@@ -42,6 +42,9 @@ def test_env_stepping_rows(ran):
     assert "state" not in r
     (nat,) = out["native"]
     assert nat["n"] == 4 and positive(nat["env_steps_per_s"], nat["physics_steps_per_s"], nat["threads"])
+    (alone,) = out["physics_alone"]  # MJX's physics alone, the native row's counterpart
+    assert (alone["mode"], alone["n"], alone["devices"]) == ("physics alone", 4, 1)
+    assert positive(alone["env_steps_per_s"], alone["compile_s"], alone["wall_s"])
 
 
 def test_training_rows(ran):
@@ -61,6 +64,8 @@ def test_markdown_tables(ran):
     rows = [ln for ln in lines if ln.startswith("| physics | 4 | 1 |")]
     assert len(rows) == 1 and rows[0].count("|") == 9
     assert any(ln.startswith("| native MuJoCo (") for ln in lines)
+    alone = [ln for ln in lines if ln.startswith("| physics alone (MJX step, no d_obs) | 4 | 1 |")]
+    assert len(alone) == 1 and alone[0].count("|") == 9 and not alone[0].endswith("| - |")  # with its ratio
     assert any(ln.startswith("| a (flat_open) | pose | 4 | 1 | 16 |") for ln in lines)
     header = [ln for ln in lines if ln.startswith("| stage |")]
     assert len(header) == 1 and "iterations/s" in header[0] and "compile (s)" in header[0]
