@@ -27,6 +27,7 @@ from terranav_jax.train.dqn import make_train
 from terranav_jax.metrics import episode_metrics
 from terranav_jax.train.evaluate import OUTCOMES, evaluate_policy
 from terranav_jax.compilation_cache import enable_compilation_cache
+from terranav_jax.frame_features import FeatureQ
 from terranav_jax.train.keys import stage_key
 from terranav_jax.train.run import StopFlag, initial_params, run_stage
 
@@ -302,10 +303,20 @@ def stuck_steps(distances, window, progress):
     return np.array(out)
 
 
+class MemoryOnly(FeatureQ):
+    """FeatureQ whose stateless (raw frame stack) call fails: a rollout built with it traces only
+    if it steps the memory path (each frame encoded once)."""
+
+    def __call__(self, *args, **kwargs):
+        raise AssertionError("the rollout called the raw frame stacks")
+
+
 @pytest.fixture(scope="module")
 def rollouts(tiny):
     """`run(fn, n, stop=False, need=0, sparams=None) -> (records, qpos, worlds, loop_steps)` over the
-    two compiled queue rollouts `one_each` (7 slots for 7 episodes) and `queue` (3 slots)."""
+    two compiled queue rollouts `one_each` (7 slots for 7 episodes; Q of the raw frame stacks) and
+    `queue` (3 slots; Q from per-frame features, FeatureQ's memory path, as the Evaluator runs it),
+    so every comparison of the two also compares the two Q paths."""
     from terranav_jax.rollout import make_rollout
 
     _, trainer = tiny
@@ -313,8 +324,8 @@ def rollouts(tiny):
     q = lambda p, obs, k, a: trainer.net.apply({"params": p}, obs)  # noqa: E731
     W, P = 4, 0.35  # 12-step episodes at <= 0.1 m a step: some get stuck, some do not
     fns = {"one_each": make_rollout(trainer.env, q, capacity=7, slots=7, keep=7, stuck_window=W, stuck_progress=P),
-           "queue": make_rollout(trainer.env, q, capacity=7, slots=3, resets_per_step=1, stuck_window=W,
-                                 stuck_progress=P)}
+           "queue": make_rollout(trainer.env, MemoryOnly(trainer.net), capacity=7, slots=3, resets_per_step=1,
+                                 stuck_window=W, stuck_progress=P)}
     key, lanes = jax.random.PRNGKey(8), jnp.full((7,), -1, jnp.int32)
 
     def run(fn, n, stop=False, need=0, sparams=None):
@@ -379,6 +390,7 @@ def test_queue_evaluation_equals_one_env_per_episode(rollouts):
     alone, qpos, worlds, _ = run("one_each", 7)
     queued, _, _, steps = run("queue", 7)
     assert alone["finished"].all() and set(alone) == set(queued)
+    assert (alone["episode_length"] > 10).any()  # longer than the frame history: FeatureQ's wraps
     for k in alone:
         np.testing.assert_array_equal(queued[k], alone[k], err_msg=k)
     assert alone["success"].any() or alone["timeout"].any()
@@ -409,7 +421,6 @@ def test_feature_q_steps_equal_the_raw_frame_stacks(tiny):
     gives the raw 4-frame stack's Q at every step of episodes of 3 envs that start at different
     steps (a fresh episode repeats its first frame, by the env's history rule)."""
     from terranav_jax.env.ugv_env import FRAME_LAGS, HISTORY
-    from terranav_jax.frame_features import FeatureQ
 
     _, trainer = tiny
     fq = FeatureQ(trainer.net)
@@ -431,30 +442,6 @@ def test_feature_q_steps_equal_the_raw_frame_stacks(tiny):
         chex.assert_trees_all_close(q_mem, fq(params, obs), atol=1e-5, rtol=1e-5)
         step += 1
     assert fq == FeatureQ(trainer.net) and hash(fq) == hash(FeatureQ(trainer.net))
-
-
-def test_the_rollout_encodes_each_frame_once_with_the_same_records(rollouts):
-    """The queue rollout with FeatureQ steps its memory path (a FeatureQ whose stateless call
-    fails would not trace otherwise) and gives the raw stacks' records on the same episodes."""
-    from terranav_jax.frame_features import FeatureQ
-    from terranav_jax.rollout import make_rollout
-
-    trainer, run, W, P = rollouts
-
-    class MemoryOnly(FeatureQ):
-        def __call__(self, *args, **kwargs):
-            raise AssertionError("the rollout called the raw frame stacks")
-
-    fn = make_rollout(trainer.env, MemoryOnly(trainer.net), capacity=7, slots=3, resets_per_step=1, stuck_window=W,
-                      stuck_progress=P)
-    params = trainer.net.init(jax.random.PRNGKey(0), {"pose": jnp.zeros((1, 4, 4))})["params"]  # as `rollouts`
-    keys, lanes = jax.random.split(jax.random.PRNGKey(8), 7), jnp.full((7,), -1, jnp.int32)
-    rec, _, _, _ = fn(params, keys, lanes, jnp.int32(7), trainer.env.params, jax.random.PRNGKey(0),
-                      jnp.asarray(False), jnp.int32(0))
-    raw, _, _, _ = run("queue", 7)
-    assert raw["finished"].all() and (raw["episode_length"] > 10).any()  # longer than the history: it wraps
-    for k in raw:
-        np.testing.assert_allclose(np.asarray(rec[k]), raw[k], rtol=1e-5, atol=1e-5, err_msg=k)
 
 
 def test_select_best_keeps_the_best_validation_parameters(tiny, tmp_path):
