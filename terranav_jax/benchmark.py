@@ -342,7 +342,7 @@ def markdown(out: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(results: list[dict], native: dict, path: str) -> None:
+def plot(results: list[dict], native: dict, path: str, alone: list[dict] | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -352,7 +352,10 @@ def plot(results: list[dict], native: dict, path: str) -> None:
     for mode in MODES:
         rows = sorted((r for r in results if r["mode"] == mode), key=lambda r: r["n"])
         if rows:
-            ax.plot([r["n"] for r in rows], [r["env_steps_per_s"] for r in rows], "o-", label=f"MJX {mode}")
+            ax.plot([r["n"] for r in rows], [r["env_steps_per_s"] for r in rows], "o-", label=f"MJX env ({mode})")
+    rows = sorted(alone or [], key=lambda r: r["n"])
+    if rows:
+        ax.plot([r["n"] for r in rows], [r["env_steps_per_s"] for r in rows], "k:^", label="MJX physics alone")
     rows = sorted(native.values(), key=lambda r: r["n"])
     if rows:
         ax.plot([r["n"] for r in rows], [r["env_steps_per_s"] for r in rows], "k--s", label="native MuJoCo (rollout)")
@@ -472,7 +475,7 @@ def main(argv=None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2))
     if args.plot:
-        plot(out["results"], native, args.plot)
+        plot(out["results"], native, args.plot, out["physics_alone"])
     return 0
 
 
