@@ -177,22 +177,27 @@ def _mean_knn_structured(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: 
     # -- obstacle queries: the k nearest in their own slot, the lattice around them and the
     # outliers, merged with the CROSS_SLOT_K nearest of the other slots (exact unless more of
     # a point's k nearest lie on other solids)
+    # Slot by slot (blocks of slot_points rows): an (S, P, P) own block and an (S, P, (S-1) P)
+    # block of the other slots, not the (S P)^2 matrix of every obstacle pair (half the work, the
+    # same numbers: each entry is the same `_d2_dense` expression).
     if n_obs > 0:
         n_slots = n_obs // slot_points
-        slot_of = jnp.arange(n_obs) // slot_points
-        d2_all = _d2_dense(P_obs, P_obs, v_obs[None, :] & ~jnp.eye(n_obs, dtype=bool))
-        same = slot_of[:, None] == slot_of[None, :]
-        own_block = jnp.take_along_axis(d2_all, (slot_of[:, None] * slot_points + jnp.arange(slot_points)[None, :]),
-                                        axis=1)
+        P_slot = P_obs.reshape(n_slots, slot_points, 3)
+        v_slot = v_obs.reshape(n_slots, slot_points)
+        not_self = ~jnp.eye(slot_points, dtype=bool)
+        own_block = jax.vmap(lambda A, v: _d2_dense(A, A, v[None, :] & not_self))(P_slot, v_slot)
         cand, ok = _lattice_stencil(G, oi, oj, valid, obs_rows)
-        parts = [own_block, _d2(P, obs_rows, cand, ok)]
+        parts = [own_block.reshape(n_obs, slot_points), _d2(P, obs_rows, cand, ok)]
         if cfg.n_outliers > 0:
             parts.append(_d2_dense(P_obs, P_out, v_out[None, :]))
         d2 = jnp.where(v_obs[:, None], jnp.concatenate(parts, 1), jnp.inf)
         near = _k_smallest(d2, cfg.sor_k)
         if n_slots > 1:
-            other = jnp.where(same | ~v_obs[:, None], jnp.inf, d2_all)
-            near = _merge_smallest(near, _k_smallest(other, min(CROSS_SLOT_K, cfg.sor_k)))
+            others = np.array([[t * slot_points + j for t in range(n_slots) if t != s for j in range(slot_points)]
+                               for s in range(n_slots)], np.int32)  # (S, (S-1) P), static
+            cross = jax.vmap(lambda A, B, v: _d2_dense(A, B, v[None, :]))(P_slot, P_obs[others], v_obs[others])
+            cross = jnp.where(v_obs[:, None], cross.reshape(n_obs, -1), jnp.inf)
+            near = _merge_smallest(near, _k_smallest(cross, min(CROSS_SLOT_K, cfg.sor_k)))
         md.append(jnp.mean(jnp.sqrt(jnp.stack(near, 0)), 0))
     # -- outlier queries: brute force against every point
     if cfg.n_outliers > 0:
