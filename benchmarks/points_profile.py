@@ -8,7 +8,8 @@ spacings when more survive). Both run under the same chunked vmap as `local_poin
 comparison, in the same run: farthest-point sampling over the same survivors (the paper's
 sampler, `farthest_point_sampling`: a sequential `fori_loop` of n_points steps over all C
 candidates) and the brute-force C x C outlier removal (`sor_mask`). Also prints C, how many
-points survive SOR and how often more than n_points do.
+points survive SOR and how often more than n_points do. Everything compiles as the env's
+programs do (`xla_options`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.sensors_bench import KINDS, compare  # noqa: E402
+from terranav_jax import xla_options  # noqa: E402
 from terranav_jax.compilation_cache import enable_compilation_cache  # noqa: E402
 from terranav_jax.env.sensors import PointConfig, local_points  # noqa: E402
 from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
@@ -47,7 +49,7 @@ def main(argv=None):
     select = jax.vmap(staged_vmap([(lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]))
     whole = jax.vmap(lambda *a: local_points(cfg, *a))
     r1 = compare({"map + SOR": sor, "whole local_points": whole}, (hf, obs, pos, R, keys), args.reps)
-    P, keep, spacing = jax.jit(sor)(hf, obs, pos, R, keys)
+    P, keep, spacing = xla_options.jit(sor)(hf, obs, pos, R, keys)
     r2 = compare({"select n_points": select}, (P, keep, spacing), args.reps)
 
     def fps_stage(P, keep):

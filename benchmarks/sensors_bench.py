@@ -12,7 +12,9 @@
 * ``--env``: env steps/s of the real env (terranav_jax.benchmark.make_bench_env), physics only
   against physics + depth + points (cpu and paper presets).
 
-All timings of one run come from the same process; compare only numbers from one run.
+All timings of one run come from the same process; compare only numbers from one run. Every
+timed function compiles through `terranav_jax.xla_options`, as the env's programs that call the
+sensors do (XLA's default options round and time the point cloud's small dots differently).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from terranav_jax import xla_options  # noqa: E402
 from terranav_jax.env.model import ModelSpec  # noqa: E402
 from terranav_jax.env.sensors import (  # noqa: E402
     DepthConfig,
@@ -44,11 +47,12 @@ KINDS = tuple(int(k) for k in ModelSpec().obstacle_kinds)
 
 
 def compare(fns: dict, args, reps: int) -> dict:
-    """Compile each fn, then time them interleaved; best wall and CPU seconds of reps."""
+    """Compile each fn (as the env's programs are, `xla_options`), then time them interleaved;
+    best wall and CPU seconds of reps."""
     out = {}
     jitted = {}
     for name, fn in fns.items():
-        f = jax.jit(fn)
+        f = xla_options.jit(fn)
         t0 = time.perf_counter()
         jax.block_until_ready(f(*args))
         jitted[name] = f
