@@ -423,6 +423,7 @@ def test_chunked_and_one_wide_vmap_give_the_same_sensing():
     from terranav_jax.env.sensors.batching import chunk_size
 
     assert chunk_size(4, 7, backend="cpu") == 4 and chunk_size(4, 7, backend="gpu") == 7
+    assert chunk_size(16, 34, backend="cpu") == 12 and chunk_size(256, 34, backend="cpu") == 34  # even chunks
     worlds = _worlds(range(60, 67), tilt=10.0)
     keys = jax.random.split(jax.random.PRNGKey(3), 7)
     base = SensorConfig.make(("depth", "points"))

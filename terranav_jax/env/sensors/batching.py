@@ -3,7 +3,12 @@
 `map_in_chunks(fn, args, chunk)` runs fn over a batch of N envs in chunks of ``chunk`` envs
 with `lax.map` (each chunk vmapped), so a chunk's working set stays in cache and memory stays
 bounded; `staged_vmap` gives a per-env function a custom `jax.vmap` rule that does this, stage
-by stage. On these CPUs a chunk of ~8-16 envs is ~1.5-2x faster than one wide vmap.
+by stage. Chunks bound a stage's working set. Under the project's XLA options
+(`terranav_jax.xla_options`) on the 2-core CPU machine only the paper preset's point cloud still
+gains from small ones (8 envs: 306 against 345 ms for 256 envs at 32); the cameras and the cpu
+preset's points are fastest in one chunk of up to 256 / 64 envs (a 34-slot evaluation batch:
+the 50 x 50 camera 10.8 -> 6.3 ms, the cpu preset's points 9.8 -> 5.8 ms against chunks of 16,
+which padded 34 envs to 48), hence the defaults (docs/experiments.md, 2026-12-24 afternoon).
 
 Chunking is a CPU cache trick: on any other backend (a GPU wants one wide vmap) the chunk is
 the whole batch, whatever the config says (`chunk_size`). Chunked and unchunked give the same
@@ -24,10 +29,14 @@ def pad_batch(x, n_pad):
 
 
 def chunk_size(chunk: int, n: int, backend: str | None = None) -> int:
-    """Envs per chunk for a batch of n: ``chunk`` on CPU, the whole batch on other backends."""
+    """Envs per chunk for a batch of n: at most ``chunk`` on CPU, in as few chunks as that allows
+    and as even as they can be (34 envs at 16: 3 chunks of 12, not 16 + 16 + 2 padded to 16);
+    the whole batch on other backends."""
     if (backend or jax.default_backend()) != "cpu":
         return n
-    return max(1, min(chunk, n))
+    chunk = max(1, min(chunk, n))
+    n_chunks = -(-n // chunk)
+    return -(-n // n_chunks)
 
 
 def map_in_chunks(fn, args, chunk: int):

@@ -88,7 +88,7 @@ class DepthConfig:
     method: str = "columns"
     n_columns: int = 0  # 0: width (exact image columns for a level camera)
     newton_steps: int = 1
-    env_chunk: int = 16  # envs per lax.map chunk under vmap on CPU (cache-sized; GPU: the whole batch)
+    env_chunk: int = 256  # at most this many envs per lax.map chunk under vmap on CPU (GPU: the whole batch)
     obstacle_kinds: tuple[int, ...] | None = None  # static slot kinds, e.g. ModelSpec().obstacle_kinds
     ref_steps: int = 64
     ref_bisections: int = 5

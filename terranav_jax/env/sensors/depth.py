@@ -29,9 +29,9 @@ Batching and XLA:CPU
 --------------------
 `render_depth` is a function of ONE world; under `jax.vmap` its custom batching rule runs
 `render_depth_batched`, which prepares the small per-env quantities for the whole batch and then
-walks the batch in chunks of ``DepthConfig.env_chunk`` envs with `lax.map`, so that a chunk's
-height fields, tables and per-pixel intermediates stay in cache (about 2x faster than one wide
-vmap on these CPUs). The code is also arranged around three XLA:CPU facts: a gathered value
+walks the batch in chunks of at most ``DepthConfig.env_chunk`` envs with `lax.map`, which bounds
+the per-pixel intermediates (under the project's XLA options a chunk of 256, one chunk for every
+training batch, is as fast as 8-32 at 256 envs and faster at 32-128: `batching.py`). The code is also arranged around three XLA:CPU facts: a gathered value
 with more than one consumer is emitted as a separate, much slower fusion; values computed
 before a loop are materialised once instead of being recomputed inside every fusion that uses
 them (hence `fori_loop` for the search and Newton steps); and per-env scalars such as sin/cos

@@ -87,8 +87,8 @@ class PointConfig:
     # N survive, else the coarse-to-fine thinning of `select_points`) or "fps" (farthest-point
     # sampling, the paper's: N sequential steps, the slow part of the cloud at paper size).
     sampler: str = "select"
-    env_chunk: int = 16  # envs per chunk of the map + SOR stage under vmap on CPU (GPU: the whole batch)
-    select_chunk: int = 16  # envs per chunk of the point selection under vmap on CPU (GPU: the whole batch)
+    env_chunk: int = 64  # at most this many envs per chunk of the map + SOR stage under vmap on CPU (GPU: the whole batch)
+    select_chunk: int = 64  # ... and of the point selection
 
     @staticmethod
     def paper() -> "PointConfig":
@@ -101,6 +101,7 @@ class PointConfig:
             obstacle_top=8,
             n_outliers=16,
             env_chunk=8,
+            select_chunk=16,
         )
 
     @staticmethod
