@@ -15,7 +15,7 @@ the wheel targets held constant (open loop: rollout has no controller callback).
 row, even `physics`, also casts the collision camera's band for d_obs (the termination and
 reward input of every stage), which native does not; so beside native the `physics` mode
 also times MJX's physics alone (`physics alone`: the control period's substeps with the
-drive loop, nothing else), the like-for-like ratio.
+drive loop, nothing else; like native, timed over at least 1 s), the like-for-like ratio.
 
 Training (`--train`): the jitted `chunk` of `make_train` for the shipped pose stage
 (configs/stage1_pose.yaml) and the full pose + image + point stage (configs/stage4_full.yaml,
@@ -166,11 +166,13 @@ def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
 
-def time_physics_alone(env, n: int, steps: int, seed: int = 0) -> dict:
+def time_physics_alone(env, n: int, steps: int, seed: int = 0, min_s: float = 1.0) -> dict:
     """Env-steps/s of MJX's physics alone, the work that the native row times: each control
     period's substeps (the drive loop's wheel targets and `mjx.step`) on the same N worlds as
     `time_mjx`'s (its reset key), random lattice actions, no sensing (so no d_obs camera band),
-    reward, termination or reset, on one device. The env rows add those to this."""
+    reward, termination or reset, on one device. The env rows add those to this. Timed as the
+    native row is: the run of `steps` control steps from the same start, repeated until at least
+    `min_s` seconds have been timed, at the mean rate."""
     from terranav_jax.env.vec import VecEnv
 
     states = jax.block_until_ready(jax.jit(VecEnv(env, n).reset)(jax.random.PRNGKey(seed))).env
@@ -186,12 +188,15 @@ def time_physics_alone(env, n: int, steps: int, seed: int = 0) -> dict:
     t0 = time.perf_counter()
     jax.block_until_ready(run(*start))
     compile_s = time.perf_counter() - t0  # compile + one run
-    t0 = time.perf_counter()
-    data, _ = jax.block_until_ready(run(*start))
-    wall = time.perf_counter() - t0
+    repeats, wall = 0, 0.0
+    while wall < min_s:
+        t0 = time.perf_counter()
+        data, _ = jax.block_until_ready(run(*start))
+        wall += time.perf_counter() - t0
+        repeats += 1
     assert bool(jnp.all(jnp.isfinite(data.qpos)))
-    return {"mode": "physics alone", "n": n, "devices": 1, "compile_s": compile_s, "env_steps_per_s": n * steps / wall,
-            "wall_s": wall}
+    return {"mode": "physics alone", "n": n, "devices": 1, "compile_s": compile_s,
+            "env_steps_per_s": repeats * n * steps / wall, "wall_s": wall, "repeats": repeats}
 
 
 def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None, min_s: float = 1.0) -> dict:
