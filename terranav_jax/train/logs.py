@@ -29,6 +29,24 @@ def say(msg: str) -> None:
         sys.stderr.flush()
 
 
+EVAL_BOUND_KEYS = ("planned_episodes", "success_min", "success_max")
+
+
+def success_bounds(summary: dict, planned: int | None = None) -> dict:
+    """The success rate over all `planned` episodes of an evaluation, as far as its finished
+    ones (`summary["episodes"]`, `summary["success_rate"]`) bound it: every unfinished episode a
+    failure (`success_min`) or a success (`success_max`). Equal when all finished."""
+    done = int(summary["episodes"])
+    planned = done if planned is None else int(planned)
+    if planned < done:
+        raise ValueError(f"planned_episodes {planned} < the {done} that finished")
+    wins = int(round(float(summary["success_rate"]) * done)) if done else 0
+    if not planned:
+        return {"planned_episodes": 0, "success_min": None, "success_max": None}
+    return {"planned_episodes": planned, "success_min": wins / planned,
+            "success_max": (wins + planned - done) / planned}
+
+
 ITER_KEYS = ("loss", "q_mean", "epsilon", "reward_mean", "invalid_frac") + REWARD_TERM_KEYS
 
 
@@ -93,9 +111,10 @@ class StageLogger:
         self.iterations = CsvLog(stage_dir / "iterations.csv",
                                  ["iteration", "env_steps", "grad_steps", "episodes", "successes", "wall_s", *ITER_KEYS],
                                  keep)
-        # one row per evaluation: its split and terranav_jax.metrics.episode_metrics' summary
-        self.evals = CsvLog(stage_dir / "evals.csv", ["iteration", "env_steps", "split", *METRIC_KEYS, *EXTRA_KEYS],
-                            keep)
+        # one row per evaluation: its split, terranav_jax.metrics.episode_metrics' summary of the
+        # episodes that finished, and the bounds of its success rate (EVAL_BOUND_KEYS)
+        self.evals = CsvLog(stage_dir / "evals.csv",
+                            ["iteration", "env_steps", "split", *METRIC_KEYS, *EXTRA_KEYS, *EVAL_BOUND_KEYS], keep)
         self.tb = None
         if tensorboard:
             from tensorboardX import SummaryWriter
@@ -137,12 +156,24 @@ class StageLogger:
         if self.tb is not None:
             self.tb.flush()
 
-    def evaluation(self, iteration: int, summary: dict, split: str = "test"):
-        row = {"iteration": iteration, "env_steps": iteration * self.stage.collection.num_envs, "split": split, **summary}
+    def evaluation(self, iteration: int, summary: dict, split: str = "test", planned: int | None = None):
+        """One evaluation's row. `planned`: the episodes it was to run (default: those that
+        finished). An evaluation decided early (selection.stop_decided) finished only some of
+        them, and the first to finish are mostly the short ones, failures: its `success_rate`
+        is that of the finished episodes, not an estimate of the policy's, so the row also
+        gives what the whole evaluation could still have read (`success_min`, `success_max`),
+        and TensorBoard gets `success_max` for it instead of `success_rate`."""
+        bounds = success_bounds(summary, planned)
+        row = {"iteration": iteration, "env_steps": iteration * self.stage.collection.num_envs, "split": split,
+               **summary, **bounds}
         self.evals.write([{k: _fmt(v) for k, v in row.items()}])
         if self.tb is not None:
+            whole = bounds["planned_episodes"] == summary["episodes"]
             for k in ("success_rate", "collision_rate", "overturn_rate", "avg_episode_reward"):
-                self.tb.add_scalar(f"eval_{split}/{k}", summary[k], iteration)
+                if whole or k != "success_rate":
+                    self.tb.add_scalar(f"eval_{split}/{k}", summary[k], iteration)
+            if not whole:
+                self.tb.add_scalar(f"eval_{split}/success_max", bounds["success_max"], iteration)
             self.tb.flush()
 
     @property

@@ -8,7 +8,9 @@ Output of one run (`<out_dir>/<name>-<timestamp>/`, and a `<name>-latest` link t
   <stage>/episodes.csv        one row per finished training episode
   <stage>/iterations.csv      one row per iteration (vectorised env step)
   <stage>/evals.csv           one row per greedy evaluation (split: val during training, screen for
-                              screen_episodes, test at the end)
+                              screen_episodes, test at the end): the metrics of its finished
+                              episodes and, for one decided early, the bounds of its success rate
+                              (planned_episodes, success_min, success_max: logs.success_bounds)
   <stage>/best/               select_best: the best validation parameters so far (orbax) + best.json
   <stage>/eval_final.json     the final greedy evaluation on the test episodes, in the evaluate
                               CLI's layout (metadata, `metrics`, per-episode `records`)
@@ -205,7 +207,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             screened, screen = evaluate(sel.screen_episodes, validation_key(cfg, index) if
                                         sel.screen_in_validation else screen_key(cfg, index),
                                         fewest_successes(stage, best, "screen"))
-            logger.evaluation(it, screen, split="screen")
+            logger.evaluation(it, screen, split="screen", planned=sel.screen_episodes)
             msg += (decided(screen, sel.screen_episodes, "screen")
                     if screen["episodes"] < sel.screen_episodes else
                     f" screen success {screen['success_rate']:.2f} over {screen['episodes']} episodes")
@@ -214,7 +216,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
             need = next((s for s in range(n + 1) if screen_passes(stage, best, s / n)), n)
             return msg + f" (a validation needs {need} of {n} screen successes: no validation)", False, False
         summary = validate(screened)
-        logger.evaluation(it, summary, split="val")
+        logger.evaluation(it, summary, split="val", planned=sel.eval_episodes)
         whole = summary["episodes"] == sel.eval_episodes  # else it cannot beat the best
         kept = whole and best is not None and best.offer(it, summary, state.full_params())
         msg += ("" if screen is None else ",") + (
@@ -364,7 +366,7 @@ def run_stage(run_dir: Path, cfg: RunConfig, index: int, stop: StopFlag, progres
     if sel.eval_episodes:
         t_eval = time.time()
         recs, summary = evaluate(sel.eval_episodes, eval_key(cfg, index))
-        logger.evaluation(iteration, summary, split="test")
+        logger.evaluation(iteration, summary, split="test", planned=sel.eval_episodes)
         result["eval"] = summary
         result["eval_s"] = time.time() - t_eval
         result["success_bar"] = sel.success_bar
