@@ -39,7 +39,8 @@ those are depends on `slots` (episodes end in the order the slots reach them).
 
 Stuck (our addition, issue 21): an episode is *stuck* at a step when its distance to the goal
 has not fallen by `stuck_progress` metres (default 0.5) within the last `stuck_window` steps
-(default 50, 5 s at 1 m/s: a vehicle driving the goal's way gains 5 m in that time). The
+(default 50, 5 s at 1 m/s: a vehicle driving the goal's way gains 5 m in that time; steps of
+0.1 s, `ugv_env.control_steps`, so the same 5 s at any control period). The
 reference is the distance when the last such gain happened (the start distance at first). The
 record `stuck` says whether the episode was stuck when it ended, so a timeout says whether the
 vehicle was stuck or only slow. With `stop_stuck` (traced: the same program either way) a stuck
@@ -68,6 +69,7 @@ import jax
 import jax.numpy as jnp
 
 from terranav_jax.env.rewards import TERMS
+from terranav_jax.env.ugv_env import control_steps
 from terranav_jax.metrics import OUTCOMES, STUCK_PROGRESS, STUCK_WINDOW
 from terranav_jax import xla_options
 
@@ -87,7 +89,7 @@ def make_rollout(env, q_fn: Callable, capacity: int, slots: int | None = None, k
     (default: the env scenario's); `resets_per_step` defaults to a quarter of the slots."""
     if stuck_window < 1 or not stuck_progress > 0:
         raise ValueError(f"stuck_window must be >= 1 and stuck_progress > 0, got {stuck_window}, {stuck_progress}")
-    W, P = int(stuck_window), float(stuck_progress)
+    W, P = control_steps(int(stuck_window), env.config.control_dt), float(stuck_progress)  # 0.1 s steps
     E = int(capacity)
     S = int(min(E, slots or default_slots(E)))
     K = int(min(keep, E))

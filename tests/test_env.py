@@ -381,6 +381,31 @@ def test_overturn_collision_blowup_and_timeout_terminate(flat_env, flat_step):
     assert bool(out.done) and bool(out.metrics["timeout"])
 
 
+def test_a_longer_control_period_holds_the_action_and_keeps_the_time_limit():
+    """control_dt 0.3 s: one step is 15 physics steps (0.3 s of simulated time) and drives as
+    far as three 0.1 s steps of the same command; the scenario's max_steps (0.1 s steps) ends
+    the episode after the same time, ceil(12 / 3) = 4 steps."""
+    from terranav_jax.env import EnvConfig
+    from terranav_jax.env.ugv_env import control_steps
+
+    assert control_steps(400, 0.1) == 400 and control_steps(400, 0.3) == 134 and control_steps(50, 0.2) == 25
+    assert int(control_steps(jnp.int32(400), 0.3)) == 134
+    slow = make_env("flat_open", {"max_steps": 12}, EnvConfig(control_dt=0.3))
+    fast = make_env("flat_open", {"max_steps": 12}, EnvConfig())
+    assert slow.config.substeps == 15 and fast.config.substeps == 5
+    cmd = jnp.asarray((1.0, 0.3), jnp.float32)
+    run = lambda env, n: jax.jit(lambda s: jax.lax.scan(  # noqa: E731
+        lambda s, _: (env.transition(s, cmd), (s.data.time, s.done)), s, None, length=n))
+    s_slow, (t_slow, done_slow) = run(slow, 4)(slow.reset(jax.random.PRNGKey(3)))
+    s_fast, _ = run(fast, 12)(fast.reset(jax.random.PRNGKey(3)))
+    np.testing.assert_allclose(np.asarray(t_slow), [0.0, 0.3, 0.6, 0.9], atol=1e-6)
+    assert not np.asarray(done_slow).any() and bool(s_slow.done) and bool(s_slow.metrics["timeout"])
+    # the same command for the same 1.2 s: the same place within a few centimetres
+    gap = float(jnp.linalg.norm(s_slow.data.qpos[:3] - s_fast.data.qpos[:3]))
+    assert float(jnp.linalg.norm(s_fast.data.qpos[:2] - fast.reset(jax.random.PRNGKey(3)).data.qpos[:2])) > 0.5
+    assert gap < 0.05, gap
+
+
 def test_a_solid_ahead_ends_the_episode_as_a_collision(flat_env):
     """A pillar 0.5 m ahead of the nose: d_obs < 0.8 m, a collision, r_col. (On flat_obstacle:
     flat_open has no solids, so its env senses no obstacle slots.)"""

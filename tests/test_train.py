@@ -605,6 +605,21 @@ def test_a_screen_inside_the_validation_runs_only_the_rest(tiny, tmp_path, monke
     assert calls[0][0] != val_key and [c[1:3] for c in calls[:2]] == [(3, 0), (8, 0)]
 
 
+def test_an_evaluation_decided_early_logs_the_bounds_of_its_success_rate():
+    """11 failures of a 34-episode screen decide it: its finished episodes read 0 %, the whole
+    screen could still have read 0-68 %."""
+    from terranav_jax.train.logs import success_bounds
+
+    assert success_bounds({"episodes": 11, "success_rate": 0.0}, 34) == \
+        {"planned_episodes": 34, "success_min": 0.0, "success_max": 23 / 34}
+    assert success_bounds({"episodes": 40, "success_rate": 0.775}, 100) == \
+        {"planned_episodes": 100, "success_min": 0.31, "success_max": 0.91}
+    assert success_bounds({"episodes": 8, "success_rate": 0.5}) == \
+        {"planned_episodes": 8, "success_min": 0.5, "success_max": 0.5}
+    with pytest.raises(ValueError, match="planned_episodes 4 < the 8"):
+        success_bounds({"episodes": 8, "success_rate": 0.5}, 4)
+
+
 def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatch):
     """stop_decided: screens and validations that stop once decided keep exactly the parameters
     (and the test evaluation) of a stage that runs every episode, with fewer episodes. The
@@ -642,10 +657,16 @@ def test_decided_evaluations_keep_the_same_parameters(tiny, tmp_path, monkeypatc
                           screen_episodes=4, screen_margin=0.25, screen_floor=0.5, stop_decided=stop)
         result = run_stage(tmp_path / f"stop{stop}", cfg, 0, StopFlag(), progress=False, trainer=trainer)
         with (tmp_path / f"stop{stop}" / "a" / "evals.csv").open() as f:
-            rows = [(r["split"], int(r["iteration"]), int(r["episodes"]), float(r["success_rate"]))
+            rows = [(r["split"], int(r["iteration"]), int(r["episodes"]), float(r["success_rate"]),
+                     int(r["planned_episodes"]), float(r["success_min"]), float(r["success_max"]))
                     for r in csv.DictReader(f)]
         out[stop] = (result, ckpt_lib.load_params(tmp_path / f"stop{stop}" / "a"), rows, sum(ran))
     (full, full_params, full_rows, full_n), (cut, cut_params, cut_rows, cut_n) = out[False], out[True]
+    # a row's bounds: what its whole evaluation could still read; they hold the whole run's rate
+    assert all(r[4] == r[2] and r[5] == r[6] == r[3] for r in full_rows)
+    assert all(c[4] == f[2] and c[5] - 1e-9 <= f[3] <= c[6] + 1e-9 for c, f in zip(cut_rows, full_rows))
+    assert any(c[5] < c[6] for c in cut_rows)
+    full_rows, cut_rows = [r[:4] for r in full_rows], [r[:4] for r in cut_rows]
     # screen_floor: a screen under 0.5 gets no validation, the first one (no best yet) included
     low = {r[1] for r in full_rows if r[0] == "screen" and r[3] < 0.5}
     assert CHUNK in low and not low & {r[1] for r in full_rows if r[0] == "val"}
@@ -1276,6 +1297,8 @@ def test_bad_value_is_named():
         load_config(STAGE1, ["mirror=1.5"])
     with pytest.raises(ConfigError, match=r"learner.mirror: mirrored transitions need the replay learner"):
         load_config(STAGE1, ["mirror=0.5", "algorithm=pqn"])
+    with pytest.raises(ConfigError, match=r"control_dt: seconds in \[0.02, 1\], a multiple of the physics timestep"):
+        load_config(STAGE1, ["control_dt=0.25"])
     with pytest.raises(ConfigError, match=r"screen_margin: must be in \[0, 1\]"):
         load_config(STAGE1, ["screen_margin=2"])
     with pytest.raises(ConfigError, match=r"screen_floor: must be in \[0, 1\]"):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any
 
 import jax
@@ -31,6 +32,7 @@ from terranav_jax.env.sensors.collision import reading_range
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
 
+REFERENCE_DT = 0.1  # s: the control period that step counts in scenarios (max_steps) and evaluation (stuck) mean
 HISTORY = 10  # frames kept so that t-9, t-6, t-3, t can be read (eq. 5)
 FRAME_LAGS = (9, 6, 3, 0)  # earliest first, newest last
 CHASSIS_BOTTOM = -vehicle.CHASSIS_HALF[2]
@@ -99,6 +101,18 @@ class State:
 
 
 # ---------------------------------------------------------------- small pure helpers
+def control_steps(reference_steps, control_dt: float):
+    """Control steps of `control_dt` that last as long as `reference_steps` steps of REFERENCE_DT
+    (rounded up): a scenario's max_steps and the stuck window are times counted in 0.1 s steps,
+    the same time whatever period a stage acts at. The identity at 0.1 s."""
+    if abs(control_dt - REFERENCE_DT) < 1e-12:
+        return reference_steps
+    ratio = REFERENCE_DT / control_dt
+    if isinstance(reference_steps, (int, np.integer)):
+        return int(math.ceil(reference_steps * ratio - 1e-9))
+    return jnp.ceil(jnp.asarray(reference_steps, jnp.float32) * ratio - 1e-6).astype(jnp.int32)
+
+
 def quat_to_rpy(q):
     """MuJoCo (w, x, y, z) quaternion -> roll, pitch, yaw (rad)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -356,7 +370,7 @@ class UGVEnv:
         spec = self.config.model
         margin = 0.5
         out = (jnp.abs(frame["pos"][0]) > spec.half_x - margin) | (jnp.abs(frame["pos"][1]) > spec.half_y - margin)
-        timeout = step >= info["params"].max_steps
+        timeout = step >= control_steps(info["params"].max_steps, self.config.control_dt)
         # One cause per episode, in this order of precedence.
         success = success & ~blowup
         overturn = overturn & ~success & ~blowup

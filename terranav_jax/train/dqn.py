@@ -177,7 +177,8 @@ def stage_env_config(stage: StageConfig) -> EnvConfig:
 
         sensors = sensor_config(sensed, stage.sensors)
     return EnvConfig(reward=reward, sensors=sensors, auto_reset=True, wheel_contact=stage.task.wheel_contact,
-                     lattice_reading=stage.task.lattice_reading, goal_range=stage.task.goal_range)
+                     lattice_reading=stage.task.lattice_reading, goal_range=stage.task.goal_range,
+                     control_dt=stage.task.control_dt)
 
 
 def make_stage_env(stage: StageConfig) -> UGVEnv:

@@ -53,6 +53,7 @@ class TaskConfig:
     wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
     lattice_reading: str = "fastest_first"  # or "simultaneous", Algorithm 1 as written (actions.py)
     goal_range: float = 0.0  # the pose observation's goal distance reads at most this (m); 0 = unlimited
+    control_dt: float = 0.1  # seconds an action is held (a multiple of the physics timestep, 0.02 s)
 
     def check(self, p: str) -> None:
         bad = [m for m in self.modalities if m not in TRAIN_MODALITIES]
@@ -66,6 +67,10 @@ class TaskConfig:
         if not 0.0 < self.pit_far <= 10.0:
             raise ConfigError(f"{p}.pit_far: metres in (0, 10], got {self.pit_far}")
         _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "closest"))
+        steps = self.control_dt / 0.02
+        if not (0.02 - 1e-9 <= self.control_dt <= 1.0 and abs(steps - round(steps)) < 1e-6):
+            raise ConfigError(f"{p}.control_dt: seconds in [0.02, 1], a multiple of the physics timestep 0.02, "
+                              f"got {self.control_dt}")
         if not 0.0 <= self.goal_range <= 1e3:
             raise ConfigError(f"{p}.goal_range: metres in [0, 1000] (0 = unlimited), got {self.goal_range}")
 
@@ -214,7 +219,8 @@ class SelectionConfig:
     pass, and a validation as soon as it can no longer reach the best's success rate (fewer
     successes left possible than needed, `selection.fewest_successes`); the parameters kept are
     the same as with every episode run, and such a row of evals.csv counts the episodes that
-    finished. Restarts (our addition): the stage trains this many times from the same start with other
+    finished (mostly the short ones, failures: its success_rate is theirs) and gives the bounds
+    of the whole evaluation's success rate (success_min, success_max). Restarts (our addition): the stage trains this many times from the same start with other
     training keys and keeps the restart best on the shared validation (run.run_restarts);
     `concurrent_restarts` of them run side by side in threads of one process (the same results
     as one after another: each restart depends only on its own key and start). Stopping at a
