@@ -3,10 +3,19 @@
 # arguments runs this file; configs/stage{1..4}_*.yaml run one stage alone with the same settings.
 # Why each choice, with the runs behind it: docs/experiments.md.
 #
+# Control period (our choice; the paper does not state one): every stage acts every 0.3 s
+# (task.control_dt), each (v, w) arc held for 15 physics steps of 0.02 s. At 0.1 s the 27 arcs
+# differ too little within one step for the Q head to rank them (the greedy policy's median gap
+# between its best and second-best action was ~0.01 against values of ~10, and its success swung
+# from one evaluation to the next); at 0.3 s every stage met its bar in a fraction of the env
+# steps. Times stay those of 0.1 s steps: a scenario's max_steps (400: 40 s, 134 steps here) and
+# the evaluation's stuck window. The frame stack keeps eq. 5's lags t-9, t-6, t-3, t in control
+# steps (frames 0.9 s apart).
+#
 # Collection: one iteration = one env step of every env, then `updates_per_iteration` gradient
 # steps of `batch_size`, so the replay ratio (samples per env step) is batch_size x
 # updates_per_iteration / num_envs. Stages 1 and 2 step 256 / 128 envs; stages 3 and 4 step 32
-# envs: the schedule that met their bars (a 128-env stage 3 at the same replay ratio learnt far
+# envs: the schedule that met their bars (a 128-env stage 3 at the same replay ratio learnt
 # less; docs/experiments.md).
 #
 # Warm start (our choice; Table II loads only encoders): each later stage also loads the
@@ -49,6 +58,8 @@ name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
 defaults:
+  task:
+    control_dt: 0.3             # seconds an action is held (see the header)
   collection:
     num_envs: 128
     chunk_iterations: 50        # iterations per jitted call (logs, checkpoints, evaluations between)
@@ -68,7 +79,7 @@ defaults:
 stages:
   - name: stage1_pose           # Pose, flat_open, R1 (r_goal 500); nothing loaded
     task: {scenario: flat_open, modalities: [pose], reward: R1, r_goal: 500}
-    collection: {num_envs: 256, iterations: 400}            # 102k env steps
+    collection: {num_envs: 256, iterations: 300}            # at most 77k env steps
     learner:
       batch_size: 1024          # Table III
       updates_per_iteration: 4  # replay ratio 4 x 1024 / 256 = 16
@@ -80,7 +91,7 @@ stages:
   - name: stage2_image          # Pose + Image, flat_obstacle, R2; pose loaded and frozen
     task: {scenario: flat_obstacle, modalities: [pose, image], reward: R2, r_goal: 1000}
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
-    collection: {iterations: 800}                           # 102k env steps
+    collection: {iterations: 800}                           # at most 102k env steps
     learner:
       batch_size: 32            # Table III
       updates_per_iteration: 8  # replay ratio 8 x 32 / 128 = 2
@@ -92,19 +103,19 @@ stages:
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
     collection:
       num_envs: 32
-      chunk_iterations: 250
-      iterations: 4500          # 144k env steps per restart
-      checkpoint_every: 500
+      chunk_iterations: 75
+      iterations: 3000          # at most 96k env steps (8.0 h of driving) per restart
+      checkpoint_every: 150
     learner:
       batch_size: 32
-      updates_per_iteration: 2  # replay ratio 2
+      updates_per_iteration: 4  # replay ratio 4
       gamma: 0.97               # rough terrain (see the header)
       n_step: 3
       huber_delta: 10.0
     replay: {buffer_size: 100000}  # ~0.4 kB per transition (64 float16 points): 40 MB
     selection:
       restarts: 2               # two training keys, the better on validation kept
-      eval_every: 250
+      eval_every: 75
       success_bar: 0.85
       stop_at: 0.88
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
@@ -114,5 +125,7 @@ stages:
       load: {pose: stage1_pose, image: stage2_image, point: stage3_point,
              policy: stage3_point}  # both restarts from stage 3's policy (see the header)
       freeze: [pose, image, point]
+    collection: {iterations: 1500}  # at most 48k env steps per restart
+    learner: {lr: 3.0e-4}       # fine-tuning stage 3's policy (it starts at ~0.8 validation success)
     replay: {buffer_size: 100000}  # frozen encoders: the replay keeps their features (~0.7 kB per transition)
-    selection: {eval_every: 500, success_bar: 0.90, stop_at: 0.93}
+    selection: {eval_every: 150, success_bar: 0.90, stop_at: 0.93}

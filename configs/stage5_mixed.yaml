@@ -12,7 +12,7 @@ net_preset: cpu
 stages:
   - name: stage5_mixed
     base: curriculum.yaml#stage4_full   # stage 4's learner, collection and selection, except:
-    task: {scenario: train_mixed}
+    task: {scenario: train_mixed, control_dt: 0.1}  # the shipped model's control period
     transfer:
       load:
         pose: models/curriculum-cpu/stage4_full
@@ -20,8 +20,10 @@ stages:
         point: models/curriculum-cpu/stage4_full
         policy: models/curriculum-cpu/stage4_full
       freeze: [pose, image, point]    # as in stage 4: only the policy (LSTM + dueling heads) trains
-    collection:
+    collection:                       # the 0.1 s schedule it was measured with
       iterations: 3000                # 96k env steps
+      chunk_iterations: 250
+      checkpoint_every: 500
       eps_init: 0.3                   # starts from a trained policy, not from scratch
-    learner: {lr: 3.0e-4}             # fine-tuning (lr 1e-3 gave the same validation)
+    learner: {lr: 3.0e-4, updates_per_iteration: 2}  # fine-tuning (lr 1e-3 gave the same validation)
     selection: {restarts: 1, eval_every: 250, success_bar: 0.85}
