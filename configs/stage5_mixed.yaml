@@ -1,7 +1,7 @@
 # A fifth stage (not in the default curriculum): the full network (Pose + Image + Point, R) over
 # a distribution of scenes, configs/scenarios/train_mixed.yaml (rugged_obstacle and five
-# variations, drawn per episode), from a stage-4 result (by default the shipped model's).
-# Measured from the model shipped then (one-speed actions; docs/experiments.md, 2026-12-17
+# variations, drawn per episode), from a stage-4 result (by default the shipped model's, at 0.3 s).
+# Measured at 0.1 s from the model shipped then (one-speed actions; docs/experiments.md, 2026-12-17
 # evening): it gained on scattered obstacles and lost on pits, (a)-(e) pooled 0.83 against 0.86,
 # so the default curriculum ends at stage 4. (Its selection is stage 4's, so it follows the
 # curriculum's: that run had 20-episode screens and no screen floor.)
@@ -12,7 +12,7 @@ net_preset: cpu
 stages:
   - name: stage5_mixed
     base: curriculum.yaml#stage4_full   # stage 4's learner, collection and selection, except:
-    task: {scenario: train_mixed, control_dt: 0.1}  # the shipped model's control period
+    task: {scenario: train_mixed}
     transfer:
       load:
         pose: models/curriculum-cpu/stage4_full
@@ -20,10 +20,8 @@ stages:
         point: models/curriculum-cpu/stage4_full
         policy: models/curriculum-cpu/stage4_full
       freeze: [pose, image, point]    # as in stage 4: only the policy (LSTM + dueling heads) trains
-    collection:                       # the 0.1 s schedule it was measured with
-      iterations: 3000                # 96k env steps
-      chunk_iterations: 250
-      checkpoint_every: 500
+    collection:
+      iterations: 3000                # 96k env steps of 0.3 s
       eps_init: 0.3                   # starts from a trained policy, not from scratch
-    learner: {lr: 3.0e-4, updates_per_iteration: 2}  # fine-tuning (lr 1e-3 gave the same validation)
-    selection: {restarts: 1, eval_every: 250, success_bar: 0.85}
+    learner: {lr: 3.0e-4}             # fine-tuning, as stage 4 (lr 1e-3 gave the same validation at 0.1 s)
+    selection: {restarts: 1, eval_every: 150, success_bar: 0.85}

@@ -1,9 +1,10 @@
-name: curriculum_ff
+name: cur16
 seed: 0
 out_dir: runs
 net_preset: cpu
 net: {}
 tensorboard: true
+concurrent_stages: 2
 stages:
 - name: stage1_pose
   task:
@@ -14,22 +15,26 @@ stages:
     reward: R1
     r_goal: 500.0
     r_overturn: 0.0
+    r_pit: 0.0
+    pit_far: 3.0
     wheel_contact: mjx
     lattice_reading: fastest_first
     goal_range: 0.0
+    control_dt: 0.3
   transfer:
     load: {}
     freeze: []
   collection:
     num_envs: 256
     resets_per_step: 0
-    iterations: 400
+    iterations: 300
     chunk_iterations: 50
     checkpoint_every: 100
     eps_init: 0.6
     eps_min: 0.1
     eps_decay: 0.0001
   learner:
+    algorithm: dqn
     batch_size: 1024
     updates_per_iteration: 4
     update_every: 1
@@ -46,6 +51,11 @@ stages:
     target_update: period
     target_period: 50
     tau: 0.005
+    mirror: 0.0
+    rollout_length: 16
+    td_lambda: 0.65
+    epochs: 2
+    minibatches: 4
   replay:
     buffer_size: 200000
     buffer_dtype: float16
@@ -54,9 +64,14 @@ stages:
     eval_every: 50
     select_best: true
     screen_episodes: 0
-    screen_margin: 0.15
+    screen_margin: 0.2
+    screen_floor: 0.7
+    screen_in_validation: true
+    stop_decided: true
     restarts: 1
+    concurrent_restarts: 2
     success_bar: 0.95
+    stop_at: 0.98
   sensors: {}
   net: {}
 - name: stage2_image
@@ -69,9 +84,12 @@ stages:
     reward: R2
     r_goal: 1000.0
     r_overturn: 0.0
+    r_pit: 0.0
+    pit_far: 3.0
     wheel_contact: mjx
     lattice_reading: fastest_first
     goal_range: 0.0
+    control_dt: 0.3
   transfer:
     load:
       pose: stage1_pose
@@ -81,13 +99,14 @@ stages:
   collection:
     num_envs: 128
     resets_per_step: 0
-    iterations: 600
+    iterations: 800
     chunk_iterations: 50
     checkpoint_every: 100
     eps_init: 0.6
     eps_min: 0.1
     eps_decay: 0.0001
   learner:
+    algorithm: dqn
     batch_size: 32
     updates_per_iteration: 8
     update_every: 1
@@ -104,6 +123,11 @@ stages:
     target_update: period
     target_period: 50
     tau: 0.005
+    mirror: 0.0
+    rollout_length: 16
+    td_lambda: 0.65
+    epochs: 2
+    minibatches: 4
   replay:
     buffer_size: 50000
     buffer_dtype: float16
@@ -111,10 +135,15 @@ stages:
     eval_episodes: 100
     eval_every: 50
     select_best: true
-    screen_episodes: 0
-    screen_margin: 0.15
+    screen_episodes: 34
+    screen_margin: 0.2
+    screen_floor: 0.7
+    screen_in_validation: true
+    stop_decided: true
     restarts: 1
+    concurrent_restarts: 2
     success_bar: 0.9
+    stop_at: 0.93
   sensors:
     preset: cpu
     depth:
@@ -128,12 +157,15 @@ stages:
     modalities:
     - pose
     - point
-    reward: R3
+    reward: R3+col
     r_goal: 1000.0
     r_overturn: -100.0
+    r_pit: 0.0
+    pit_far: 3.0
     wheel_contact: mjx
     lattice_reading: fastest_first
     goal_range: 0.0
+    control_dt: 0.3
   transfer:
     load:
       pose: stage1_pose
@@ -143,15 +175,16 @@ stages:
   collection:
     num_envs: 32
     resets_per_step: 0
-    iterations: 4500
-    chunk_iterations: 250
-    checkpoint_every: 500
+    iterations: 3000
+    chunk_iterations: 75
+    checkpoint_every: 150
     eps_init: 0.6
     eps_min: 0.1
     eps_decay: 0.0001
   learner:
+    algorithm: dqn
     batch_size: 32
-    updates_per_iteration: 2
+    updates_per_iteration: 4
     update_every: 1
     learning_starts: 5000
     lr: 0.001
@@ -166,17 +199,27 @@ stages:
     target_update: period
     target_period: 50
     tau: 0.005
+    mirror: 0.0
+    rollout_length: 16
+    td_lambda: 0.65
+    epochs: 2
+    minibatches: 4
   replay:
     buffer_size: 100000
     buffer_dtype: float16
   selection:
     eval_episodes: 100
-    eval_every: 250
+    eval_every: 75
     select_best: true
-    screen_episodes: 20
+    screen_episodes: 34
     screen_margin: 0.2
+    screen_floor: 0.7
+    screen_in_validation: true
+    stop_decided: true
     restarts: 2
+    concurrent_restarts: 2
     success_bar: 0.85
+    stop_at: 0.88
   sensors:
     preset: cpu
     points:
@@ -193,15 +236,18 @@ stages:
     reward: R
     r_goal: 1000.0
     r_overturn: -100.0
+    r_pit: 0.0
+    pit_far: 3.0
     wheel_contact: mjx
     lattice_reading: fastest_first
     goal_range: 0.0
+    control_dt: 0.3
   transfer:
     load:
       pose: stage1_pose
       image: stage2_image
       point: stage3_point
-      policy: stage2_image
+      policy: stage3_point
     freeze:
     - pose
     - image
@@ -209,18 +255,19 @@ stages:
   collection:
     num_envs: 32
     resets_per_step: 0
-    iterations: 4500
-    chunk_iterations: 250
-    checkpoint_every: 500
+    iterations: 1500
+    chunk_iterations: 75
+    checkpoint_every: 150
     eps_init: 0.6
     eps_min: 0.1
     eps_decay: 0.0001
   learner:
+    algorithm: dqn
     batch_size: 32
-    updates_per_iteration: 2
+    updates_per_iteration: 4
     update_every: 1
     learning_starts: 5000
-    lr: 0.001
+    lr: 0.0003
     lr_schedule: constant
     lr_end: 0.0001
     gamma: 0.97
@@ -232,17 +279,27 @@ stages:
     target_update: period
     target_period: 50
     tau: 0.005
+    mirror: 0.0
+    rollout_length: 16
+    td_lambda: 0.65
+    epochs: 2
+    minibatches: 4
   replay:
     buffer_size: 100000
     buffer_dtype: float16
   selection:
     eval_episodes: 100
-    eval_every: 500
+    eval_every: 150
     select_best: true
-    screen_episodes: 20
+    screen_episodes: 34
     screen_margin: 0.2
+    screen_floor: 0.7
+    screen_in_validation: true
+    stop_decided: true
     restarts: 2
+    concurrent_restarts: 2
     success_bar: 0.9
+    stop_at: 0.93
   sensors:
     preset: cpu
     depth:
