@@ -1193,6 +1193,21 @@ def test_lattice_reading_sizes_env_and_network_and_guards_the_policy_load():
         load_config(STAGE1, ["net.num_actions=5"])
 
 
+def test_a_policy_loads_only_into_a_stage_with_its_control_period():
+    """A policy's Q values are returns of an action held control_dt seconds: loading one into a
+    stage with another period is refused by key, in-run and from a model folder."""
+    with pytest.raises(ConfigError, match=r"stage2_image\)\.transfer\.load\.policy: stage 'stage1_pose' acted every "
+                                          r"control_dt 0\.3 s, here 0\.1 s"):
+        load_config(CONFIG_DIR / "curriculum.yaml", ["stages.1.task.control_dt=0.1"], check_sources=False)
+    shipped = CONFIG_DIR.parent / "models" / "curriculum-cpu" / "stage4_full"
+    stage5 = CONFIG_DIR / "stage5_mixed.yaml"
+    load_config(stage5)  # the shipped model's period: accepted
+    with pytest.raises(ConfigError, match=r"transfer\.load\.policy: stage 'stage4_full' acted every control_dt 0\.3 s"):
+        load_config(stage5, ["task.control_dt=0.1"])
+    # an encoder is a function of one observation: it loads at any period
+    load_config(stage5, ["task.control_dt=0.1", "load={pose: '%s'}" % shipped, "freeze=[pose]"])
+
+
 def test_resume_reads_a_key_newer_than_the_checkpoint_as_the_code_did_before_it():
     from terranav_jax.train.rundir import _stage_defaults, check_resume_config
 

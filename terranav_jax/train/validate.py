@@ -35,7 +35,8 @@ def _check_same_sensor(cfg: RunConfig, stage: StageConfig, source_cfg: RunConfig
 def _check_source(key: str, module: str, cfg: RunConfig, stage: StageConfig, source_cfg: RunConfig,
                   source: StageConfig) -> None:
     """What a stage may load `module` from: a stage that has it, trained on the same sensor
-    settings, the same goal distance range (pose, policy) and the same actions (policy)."""
+    settings, the same goal distance range (pose, policy) and the same actions held for the same
+    control period (policy: its Q values are returns of an action held control_dt seconds)."""
     task, theirs = stage.task, source.task
     if module != "policy" and module not in theirs.modalities:
         raise ConfigError(f"{key}: stage {source.name!r} has no {module!r} module "
@@ -48,6 +49,9 @@ def _check_source(key: str, module: str, cfg: RunConfig, stage: StageConfig, sou
     if module == "policy" and theirs.lattice_reading != task.lattice_reading:
         raise ConfigError(f"{key}: stage {source.name!r} has other actions (lattice_reading "
                           f"{theirs.lattice_reading!r}, here {task.lattice_reading!r}); its Q head cannot be loaded")
+    if module == "policy" and abs(theirs.control_dt - task.control_dt) > 1e-9:
+        raise ConfigError(f"{key}: stage {source.name!r} acted every control_dt {theirs.control_dt} s, here "
+                          f"{task.control_dt} s; a policy loads only into a stage with the same control period")
     if module == "policy":
         norm_there, norm_here = net_config(source_cfg, source).layer_norm, net_config(cfg, stage).layer_norm
         if norm_there != norm_here:
