@@ -26,6 +26,7 @@ from terranav_jax.train.rundir import read_config
 from terranav_jax.train.validate import validate
 
 EPISODES = 2
+ARCHIVED_DT03 = 0  # runs in docs/report/dt03/runs/ so far (the plan is trained across sessions)
 
 
 def _write_plan(tmp, rows, **top) -> str:
@@ -164,7 +165,7 @@ def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, mo
         shutil.move(aside, plan.out)
 
 
-@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml"])
+@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml", "reproduce_dt03.yaml"])
 def test_the_plans_archive_is_kept_by_git(plan_file):
     """The plan's archive lies under docs/ and no ignore rule of the repository hides it (a `runs/`
     rule would: the archive's folder is named runs)."""
@@ -183,8 +184,9 @@ def test_the_plans_archive_is_kept_by_git(plan_file):
     assert out.returncode == 1, f"{probe} is ignored by git"
 
 
-@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml"])
-def test_every_archived_run_was_trained_with_its_rows_config(plan_file):
+@pytest.mark.parametrize("plan_file, archived", [("reproduce.yaml", 27), ("reproduce_mixed.yaml", 14),
+                                                  ("reproduce_dt03.yaml", ARCHIVED_DT03)])
+def test_every_archived_run_was_trained_with_its_rows_config(plan_file, archived):
     """Each run in a plan's archive has its row's config at its seed, as `reproduce` compares them
     before training on (and as results.json's budgets are read from the configs). A change to a
     config a plan names (configs/archived/) would make the archive another protocol's."""
@@ -201,7 +203,7 @@ def test_every_archived_run_was_trained_with_its_rows_config(plan_file):
             ours = R._comparable(plan, to_dict(P.row_config(plan, row, seed)))
             assert R._comparable(plan, to_dict(read_config(saved.parent))) == ours, f"{row.name} seed {seed}"
             checked += 1
-    assert checked >= 12  # the archives hold 27 (main) and 14 (mixture) runs
+    assert checked >= archived  # the runs the repository's archive holds
 
 
 def test_the_archives_scenarios_are_the_files_it_was_trained_and_evaluated_on():
@@ -243,6 +245,36 @@ def test_the_mixture_plan_differs_from_the_plan_only_in_stage_4s_scenes():
         assert ours["stages"][four[0]]["task"]["scenario"] == "rugged_obstacle"
         theirs["stages"][four[0]]["task"]["scenario"] = "rugged_obstacle"
         assert theirs == ours, row.name
+
+
+def test_the_0_3_s_plan_trains_every_row_as_its_curriculums_stage_4():
+    """configs/reproduce_dt03.yaml (Table VII at 0.3 s): every stage of every row acts every 0.3 s,
+    and each other perception's stage 4 is the curriculum's stage 4 (learner, collection, replay
+    schedule, selection, restarts, scene, reward, termination rule) with only its sensors, what it
+    loads and freezes, the LSTM and (RGB's raw frames) the replay's size changed."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    plan = P.load_plan(root / "configs" / "reproduce_dt03.yaml", seeds=[0])
+    assert {r.table for row in plan.rows for r in row.results} == {"VII"}
+    assert all(row.learned for row in plan.rows)
+    configs = {row.name: to_dict(P.row_config(plan, row, 0)) for row in plan.rows}
+    assert all(st["task"]["control_dt"] == pytest.approx(0.3) for cfg in configs.values() for st in cfg["stages"])
+    four = configs.pop("curriculum")["stages"][-1]
+    assert four["name"] == "stage4_full"
+
+    def comparable(stage):
+        stage = json.loads(json.dumps(stage))
+        stage["task"].pop("modalities")
+        stage.pop("transfer")
+        stage["replay"].pop("buffer_size")
+        stage["sensors"] = stage["sensors"]["preset"]  # each sensor's settings are the preset's
+        return stage
+
+    for name, cfg in configs.items():
+        (stage,) = cfg["stages"]
+        assert comparable(stage) == comparable(four), name
+        assert cfg["net"].get("use_lstm", True) == (name in ("pose_image", "pose_point")), name
 
 
 def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):
