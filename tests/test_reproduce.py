@@ -108,6 +108,22 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
         assert fig.exists() and fig.stat().st_size > 1000 and f"results_figures/{fig.name}" in md
 
 
+def test_a_plan_lets_its_compiled_programs_go_between_rows_when_memory_maps_run_short(reproduced, monkeypatch):
+    """A plan compiles more programs than one process can map (vm.max_map_count): after each
+    row it releases the kept ones once past half the limit (train/programs.py), and a plan
+    continued after a release gives the same tables."""
+    from terranav_jax.train import programs
+
+    plan, _, results = reproduced
+    released = []
+    monkeypatch.setattr(programs, "map_limit", lambda: 2)  # any process is past half of it
+    monkeypatch.setattr(programs, "release", lambda: released.append(True))
+    logs = []
+    again = R.reproduce(plan, log=logs.append)
+    assert len(released) == 4 and sum("released the kept compiled programs" in line for line in logs) == 4  # 2 rows x 2 seeds
+    assert json.loads(again["json"].read_text()) == results
+
+
 def test_a_table_without_rows_in_the_plan_gets_no_figure(reproduced, tmp_path):
     from terranav_jax.report.results import write_figures
 

@@ -106,6 +106,7 @@ def reproduce(plan: Plan, train: bool = True, log=print) -> dict:
     """Trains, evaluates and writes results.json + RESULTS.md for whatever is finished."""
     from terranav_jax.report.archive import archive_row
     from terranav_jax.report.results import write_results
+    from terranav_jax.train.programs import release_if_crowded
 
     t0 = time.time()
     try:
@@ -122,6 +123,8 @@ def reproduce(plan: Plan, train: bool = True, log=print) -> dict:
                 evaluate_row(plan, row, seed, log)
                 archive_row(plan, row, seed)  # before any row loads it: a fresh checkout has it
                 write_results(plan)  # each finished row lands in the tables at once
+                if release_if_crowded():  # a plan compiles more programs than a process can map
+                    log("[reproduce] released the kept compiled programs (memory maps past half the limit)")
     finally:  # whatever finished is in the tables, also after a Ctrl-C or an error
         out = write_results(plan)
         out["wall_s_this_call"] = time.time() - t0

@@ -133,6 +133,11 @@ def evaluator(env, net, capacity: int, slots: int | None = None) -> Evaluator:
     return entry[1]
 
 
+def forget_evaluators() -> None:
+    """Drops the cached evaluators (train/programs.py: a long process's memory maps)."""
+    _CACHE.clear()
+
+
 def evaluate_policy(env, net, params, key, num_episodes: int, capacity: int | None = None,
                     slots: int | None = None, need: int = 0, first: int = 0) -> dict[str, np.ndarray]:
     """Greedy episodes of `net` (a QNetwork, or a NetConfig) with `params` on `env` (a UGVEnv).

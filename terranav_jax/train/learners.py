@@ -45,6 +45,12 @@ def make_trainer(stage: StageConfig, net_cfg: NetConfig, env=None, devices="auto
     return trainer._replace(stage=stage)
 
 
+def forget_trainers() -> None:
+    """Drops the kept trainers (train/programs.py: a long process's memory maps)."""
+    with _LOCK:
+        _KEPT.clear()
+
+
 def _build(stage, net_cfg, env, devices):
     if stage.learner.algorithm == "pqn":
         from terranav_jax.train import pqn
