@@ -26,7 +26,7 @@ from terranav_jax.train.rundir import read_config
 from terranav_jax.train.validate import validate
 
 EPISODES = 2
-ARCHIVED_DT03 = 0  # runs in docs/report/dt03/runs/ so far (the plan is trained across sessions)
+ARCHIVED_DT03 = 10  # runs in docs/report/dt03/runs/ so far (the plan is trained across sessions)
 
 
 def _write_plan(tmp, rows, **top) -> str:
