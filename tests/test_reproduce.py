@@ -26,7 +26,7 @@ from terranav_jax.train.rundir import read_config
 from terranav_jax.train.validate import validate
 
 EPISODES = 2
-ARCHIVED_DT03 = 10  # runs in docs/report/dt03/runs/ so far (the plan is trained across sessions)
+ARCHIVED_DT03 = 15  # runs in docs/report/dt03/runs/ (every row at seeds 0-2)
 
 
 def _write_plan(tmp, rows, **top) -> str:
