@@ -64,24 +64,27 @@ def _straight_q(params, obs, key, actions):
     return -jnp.abs(actions[:, 1] - w_des[..., None]) + 1e-3 * actions[:, 0]
 
 
-def env_config_for(reward: str = "R", r_goal: float = 1000.0, sensors=None):
+def env_config_for(reward: str = "R", r_goal: float = 1000.0, sensors=None, control_dt: float | None = None):
     from terranav_jax.env import EnvConfig, RewardConfig, terms_for
 
     try:
         terms = terms_for(reward)
     except ValueError as e:
         raise EvalError(f"--reward: {e}") from None
+    timing = {} if control_dt is None else {"control_dt": float(control_dt)}
     return EnvConfig(reward=RewardConfig(terms=terms, r_goal=r_goal), sensors=sensors,
-                     auto_reset=False)
+                     auto_reset=False, **timing)
 
 
-def baseline_policy(name: str, reward: str = "R") -> Policy:
-    """The `random` or `straight` policy (no network), with the given reward preset."""
+def baseline_policy(name: str, reward: str = "R", control_dt: float | None = None) -> Policy:
+    """The `random` or `straight` policy (no network), with the given reward preset, acting every
+    `control_dt` seconds (None: EnvConfig's default)."""
     fns = {"random": _random_q, "straight": _straight_q}
     if name not in fns:
         raise EvalError(f"--policy: {name!r} needs no checkpoint only for {sorted(fns)}")
-    return Policy(name=name, variant=name, apply=fns[name], env_config=env_config_for(reward),
-                  cache_key=("baseline", name))
+    env_config = env_config_for(reward, control_dt=control_dt)
+    return Policy(name=name, variant=name, apply=fns[name], env_config=env_config,
+                  cache_key=("baseline", name, env_config.control_dt))
 
 
 def variant_of(modalities, image_encoder: str = "difenet", use_lstm: bool = True) -> str:

@@ -26,7 +26,6 @@ from terranav_jax.train.rundir import read_config
 from terranav_jax.train.validate import validate
 
 EPISODES = 2
-ARCHIVED_DT03 = 15  # runs in docs/report/dt03/runs/ (every row at seeds 0-2)
 
 
 def _write_plan(tmp, rows, **top) -> str:
@@ -83,6 +82,8 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
     assert second["seeds"] == [0, 1] and second["complete"] and second["learned"]
     assert second["env_steps"] == 4 * 12 == second["reference_env_steps"]  # num_envs x iterations
     assert second["episodes_per_scene"] == EPISODES and second["protocol"] == "fixed_seed"
+    tiny_dt = read_config(plan.run_dir("second", 0)).stages[-1].task.control_dt
+    assert all(e["control_dt"] == pytest.approx(tiny_dt) for e in results["rows"])  # each row's period
     for e in results["rows"]:
         for k in M.METRIC_KEYS:
             per_seed = e[k]["per_seed"]
@@ -100,7 +101,8 @@ def test_every_row_and_seed_trains_evaluates_and_pools(reproduced):
         assert len(e["convergence_episode"]["per_seed"]) == 2 and e["train_wall_s"]["mean"] > 0
     md = out["markdown"].read_text()
     assert "Table VII" in md and "Table VI" in md and "Table IV" in md and "`second`: 2/2 seeds" in md
-    assert second["note"] == "pose from first" and "(reference first/a: 48); pose from first |" in md  # how it differs
+    assert second["note"] == "pose from first"  # how it differs, and its period, in its table
+    assert f"(reference first/a: 48); acts every {tiny_dt:g} s; pose from first |" in md
     assert by_alg["VI", "resnet18"]["note"] == "" and "pose from first" not in md.split("## Table VI:")[1]
     assert "## Table V:" in md and f"{EPISODES} episodes, `random`" in md and " / 1.00 |" in md  # paper: 100 %
     assert "/ 3.409" in md and "/ 1364" in md  # the paper's numbers beside ours (Tables IV and VI)
@@ -181,7 +183,7 @@ def test_a_fresh_checkout_has_every_finished_row_from_the_archive(reproduced, mo
         shutil.move(aside, plan.out)
 
 
-@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml", "reproduce_dt03.yaml"])
+@pytest.mark.parametrize("plan_file", ["reproduce.yaml", "reproduce_mixed.yaml"])
 def test_the_plans_archive_is_kept_by_git(plan_file):
     """The plan's archive lies under docs/ and no ignore rule of the repository hides it (a `runs/`
     rule would: the archive's folder is named runs)."""
@@ -200,8 +202,7 @@ def test_the_plans_archive_is_kept_by_git(plan_file):
     assert out.returncode == 1, f"{probe} is ignored by git"
 
 
-@pytest.mark.parametrize("plan_file, archived", [("reproduce.yaml", 27), ("reproduce_mixed.yaml", 14),
-                                                  ("reproduce_dt03.yaml", ARCHIVED_DT03)])
+@pytest.mark.parametrize("plan_file, archived", [("reproduce.yaml", 33), ("reproduce_mixed.yaml", 14)])
 def test_every_archived_run_was_trained_with_its_rows_config(plan_file, archived):
     """Each run in a plan's archive has its row's config at its seed, as `reproduce` compares them
     before training on (and as results.json's budgets are read from the configs). A change to a
@@ -238,45 +239,51 @@ def test_the_archives_scenarios_are_the_files_it_was_trained_and_evaluated_on():
 
 
 def test_the_mixture_plan_differs_from_the_plan_only_in_stage_4s_scenes():
-    """configs/reproduce_mixed.yaml: each of its learned rows is configs/reproduce.yaml's row of
-    that name (learner, budget, selection, restarts, sensors, what it loads) with stage 4 trained
-    on train_mixed instead of rugged_obstacle, and nothing else; its tables are VII and IV."""
+    """configs/reproduce_mixed.yaml: its curriculum and non-separated rows are configs/reproduce.yaml's
+    rows of those names (learner, budget, selection, restarts, sensors, what they load) with stage 4
+    trained on train_mixed instead of rugged_obstacle, and nothing else; its tables are VII and IV.
+    (Its other Table VII rows act at the archive's 0.1 s like its curriculum, unlike the plan's
+    0.3 s Table VII: the next test holds each to its own curriculum's stage 4.)"""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     main, mixed = (P.load_plan(root / "configs" / f, seeds=[0]) for f in ("reproduce.yaml", "reproduce_mixed.yaml"))
     assert {r.table for row in mixed.rows for r in row.results} == {"VII", "IV"}
-    for row in mixed.rows:
-        assert row.learned == main.row(row.name).learned
-        if not row.learned:
-            continue
+    for name in ("curriculum", "nonseparated"):
         configs = []
         for plan in (main, mixed):
-            cfg = to_dict(P.row_config(plan, plan.row(row.name), 0))
+            cfg = to_dict(P.row_config(plan, plan.row(name), 0))
             text = json.dumps(R._comparable(plan, cfg)).replace(str(plan.out), "<out>")
             configs.append(json.loads(text))
         ours, theirs = configs
         four = [i for i, st in enumerate(theirs["stages"]) if st["task"]["scenario"] == "train_mixed"]
-        assert four == [len(theirs["stages"]) - 1], row.name  # the last stage only: stage 4 or the one stage
+        assert four == [len(theirs["stages"]) - 1], name  # the last stage only: stage 4 or the one stage
         assert ours["stages"][four[0]]["task"]["scenario"] == "rugged_obstacle"
         theirs["stages"][four[0]]["task"]["scenario"] = "rugged_obstacle"
-        assert theirs == ours, row.name
+        assert theirs == ours, name
+    assert all(st["task"]["scenario"] == "train_mixed" for row in mixed.rows if row.learned
+               for st in to_dict(P.row_config(mixed, row, 0))["stages"][-1:]), "every stage 4 on train_mixed"
 
 
-def test_the_0_3_s_plan_trains_every_row_as_its_curriculums_stage_4():
-    """configs/reproduce_dt03.yaml (Table VII at 0.3 s): every stage of every row acts every 0.3 s,
-    and each other perception's stage 4 is the curriculum's stage 4 (learner, collection, replay
-    schedule, selection, restarts, scene, reward, termination rule) with only its sensors, what it
-    loads and freezes, the LSTM and (RGB's raw frames) the replay's size changed."""
+@pytest.mark.parametrize("plan_file, curriculum, control_dt", [("reproduce.yaml", "curriculum_dt03", 0.3),
+                                                                ("reproduce_mixed.yaml", "curriculum", 0.1)])
+def test_table_vii_trains_every_row_as_its_curriculums_stage_4(plan_file, curriculum, control_dt):
+    """Table VII's learned rows: every stage of every row acts every `control_dt` seconds (the
+    straight policy too), and each other perception's stage 4 is its curriculum's stage 4 (learner,
+    collection, replay schedule, selection, restarts, scene, reward, termination rule) with only its
+    sensors, what it loads and freezes, the LSTM and (RGB's raw frames) the replay's size changed."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    plan = P.load_plan(root / "configs" / "reproduce_dt03.yaml", seeds=[0])
-    assert {r.table for row in plan.rows for r in row.results} == {"VII"}
-    assert all(row.learned for row in plan.rows)
-    configs = {row.name: to_dict(P.row_config(plan, row, 0)) for row in plan.rows}
-    assert all(st["task"]["control_dt"] == pytest.approx(0.3) for cfg in configs.values() for st in cfg["stages"])
-    four = configs.pop("curriculum")["stages"][-1]
+    plan = P.load_plan(root / "configs" / plan_file, seeds=[0])
+    rows = [row for row in plan.rows if any(r.table == "VII" for r in row.results)]
+    assert {r.algorithm for row in rows for r in row.results if r.table == "VII"} == set(P.TABLES["VII"])
+    for row in rows:
+        for r in row.results:
+            assert P.result_control_dt(plan, row, r) == pytest.approx(control_dt), row.name
+    configs = {row.name: to_dict(P.row_config(plan, row, 0)) for row in rows if row.learned}
+    assert all(st["task"]["control_dt"] == pytest.approx(control_dt) for cfg in configs.values() for st in cfg["stages"])
+    four = configs.pop(curriculum)["stages"][-1]
     assert four["name"] == "stage4_full"
 
     def comparable(stage):
@@ -287,10 +294,34 @@ def test_the_0_3_s_plan_trains_every_row_as_its_curriculums_stage_4():
         stage["sensors"] = stage["sensors"]["preset"]  # each sensor's settings are the preset's
         return stage
 
+    assert set(configs) == {"pose_image", "pose_point", "laser_only", "rgb_only"}
     for name, cfg in configs.items():
         (stage,) = cfg["stages"]
         assert comparable(stage) == comparable(four), name
         assert cfg["net"].get("use_lstm", True) == (name in ("pose_image", "pose_point")), name
+        assert all(src.startswith(str(plan.run_dir(curriculum, 0))) for src in stage["transfer"]["load"].values()), name
+
+
+def test_a_policy_row_acts_at_its_own_control_period(tmp_path):
+    """`control_dt` on a policy row: its policy's env acts at that period, its evaluations' file
+    names say so (a row at another period never reads them), and its results carry it."""
+    from terranav_jax import evaluate as E
+
+    path = _write_plan(tmp_path, [{"name": "straight", "policy": "straight", "control_dt": 0.3,
+                                   "results": [{"table": "VII", "algorithm": "straight"}]},
+                                  {"name": "slow", "policy": "straight", "results": [{"table": "VII", "algorithm": "straight"}]}],
+                       scenes=["test_a_boulders"])
+    plan = P.load_plan(path)
+    fast, slow = plan.row("straight"), plan.row("slow")
+    assert fast.control_dt == 0.3 and slow.control_dt is None
+    assert P.evaluation_name(plan, fast, fast.results[0], "straight", 0, "test_a_boulders") == \
+        f"straight-dt0.3-test_a_boulders-n{EPISODES}-e0.json"
+    assert P.evaluation_name(plan, slow, slow.results[0], "straight", 0, "test_a_boulders") == \
+        f"slow-test_a_boulders-n{EPISODES}-e0.json"
+    assert P.result_control_dt(plan, fast, fast.results[0]) == 0.3
+    assert P.result_control_dt(plan, slow, slow.results[0]) == pytest.approx(0.1)  # EnvConfig's default
+    assert E.baseline_policy("straight", "R", 0.3).env_config.control_dt == 0.3
+    assert E.baseline_policy("straight", "R").env_config.control_dt == pytest.approx(0.1)
 
 
 def test_a_run_folder_of_another_config_is_refused(reproduced, tiny_plan):
@@ -318,6 +349,9 @@ def test_plan_errors_are_one_line_naming_the_key(tiny_plan, tmp_path, capsys):
          "rows[0].results[0].protocol: one of ['random', 'fixed_seed', 'centreline'], got 'lanes'"),
         ([{**rows[0], "results": [{"table": "V", "algorithm": "pose_flat_open", "episodes": 0}]}],
          "rows[0].results[0].episodes: a positive integer, got 0"),
+        ([{**rows[0], "control_dt": 0.3}], "rows[0].control_dt: only for a policy row"),
+        ([{"name": "s", "policy": "straight", "control_dt": 0.25, "results": [{"table": "VII", "algorithm": "straight"}]}],
+         "rows[0].control_dt: seconds in [0.02, 1], a multiple of the physics timestep 0.02, got 0.25"),
     ]
     scenes = [str(tmp / "short.yaml")]
     for plan_rows, message in cases:

@@ -1,7 +1,8 @@
 """The reproduction plan (`configs/reproduce.yaml`): which runs fill which table rows, checked.
 
 A plan names its rows; a row is a training config (with key=value overrides) or a policy that
-needs no training (`policy: straight`), and the table rows it fills (`results`: a table, an
+needs no training (`policy: straight`, acting every `control_dt` seconds when the row sets
+one), and the table rows it fills (`results`: a table, an
 algorithm key of `tables.TABLE_IV` / `TABLE_V_ROWS` / `TABLE_VI` / `TABLE_VII`, the stage
 evaluated, the scenes, the protocol and episodes of its evaluation, and the run or stage it is
 compared with). Evaluations default to the plan's `episodes_per_scene` fixed-seed episodes a
@@ -62,6 +63,7 @@ class Row:
     policy: str | None
     overrides: tuple[str, ...]
     results: tuple[Result, ...]
+    control_dt: float | None = None  # a policy row's control period (None: EnvConfig's default)
 
     @property
     def learned(self) -> bool:
@@ -166,7 +168,7 @@ def load_plan(path="configs/reproduce.yaml", seeds=None, rows=None, episodes=Non
 def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
     if not isinstance(r, dict):
         _fail(path, where, f"expected a mapping, got {r!r}")
-    known = {"name", "config", "policy", "overrides", "results"}
+    known = {"name", "config", "policy", "control_dt", "overrides", "results"}
     for k in r:
         if k not in known:
             _fail(path, f"{where}.{k}", f"unknown key (known: {', '.join(sorted(known))})")
@@ -182,6 +184,15 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
         _fail(path, f"{where}.config", f"no such file {config!r}")
     if policy is not None and policy not in POLICIES:
         _fail(path, f"{where}.policy", f"one of {list(POLICIES)}, got {policy!r}")
+    control_dt = r.get("control_dt")
+    if control_dt is not None:
+        if config is not None:
+            _fail(path, f"{where}.control_dt", "only for a policy row (a trained row acts at its config's task.control_dt)")
+        if isinstance(control_dt, bool) or not isinstance(control_dt, (int, float)) or not (
+                0.02 - 1e-9 <= control_dt <= 1.0 and abs(control_dt / 0.02 - round(control_dt / 0.02)) < 1e-6):
+            _fail(path, f"{where}.control_dt", f"seconds in [0.02, 1], a multiple of the physics timestep 0.02, "
+                  f"got {control_dt!r}")
+        control_dt = float(control_dt)
     overrides = r.get("overrides", [])
     if not isinstance(overrides, list) or not all(isinstance(o, str) and "=" in o for o in overrides):
         _fail(path, f"{where}.overrides", "a list of key=value strings")
@@ -231,7 +242,8 @@ def _row(path, where: str, r, default_scenes, earlier: list[str]) -> Row:
             _fail(path, f"{w}.note", f"a string, got {note!r}")
         out.append(Result(table=table, algorithm=x["algorithm"], stage=x.get("stage"), scenes=scenes, reference=ref,
                           protocol=protocol, episodes=episodes, note=note.strip()))
-    return Row(name=name, config=config, policy=policy, overrides=tuple(overrides), results=tuple(out))
+    return Row(name=name, config=config, policy=policy, overrides=tuple(overrides), results=tuple(out),
+               control_dt=control_dt)
 
 
 def _narrow(plan: Plan, names) -> Plan:
@@ -288,6 +300,20 @@ def evaluated_stage(cfg, result: Result) -> str:
     return result.stage if result.stage is not None else cfg.stages[-1].name
 
 
+def result_control_dt(plan: Plan, row: Row, result: Result) -> float:
+    """Seconds between the actions of the evaluated policy: its stage's task.control_dt, or a
+    policy row's own (EnvConfig's default when it sets none)."""
+    if row.learned:
+        cfg = row_config(plan, row, plan.seeds[0])
+        stage = evaluated_stage(cfg, result)
+        return float(next(s for s in cfg.stages if s.name == stage).task.control_dt)
+    if row.control_dt is not None:
+        return row.control_dt
+    from terranav_jax.env import EnvConfig
+
+    return float(EnvConfig.__dataclass_fields__["control_dt"].default)
+
+
 def result_budgets(plan: Plan, row: Row, result: Result, seed: int) -> tuple[int, int | None]:
     """(env steps behind the result, env steps of its reference), from the configs."""
     if not row.learned:
@@ -315,8 +341,10 @@ def run_state(plan: Plan, row: Row, seed: int) -> str:
 
 def evaluation_name(plan: Plan, row: Row, result: Result, stage: str, seed: int, scene: str) -> str:
     """`<row>-s<seed>-<stage>-<scene>-n<episodes>-e<eval_seed>[-<protocol>].json` (a policy row:
-    `<row>-<scene>-...`); the protocol is named when it is not fixed_seed."""
-    who = f"{row.name}-s{seed}-{stage}" if row.learned else row.name
+    `<row>[-dt<control_dt>]-<scene>-...`, the period named when the row sets one); the protocol
+    is named when it is not fixed_seed."""
+    who = f"{row.name}-s{seed}-{stage}" if row.learned else row.name + (
+        f"-dt{row.control_dt:g}" if row.control_dt is not None else "")
     protocol = "" if result.protocol == "fixed_seed" else f"-{result.protocol}"
     return f"{who}-{scene}-n{plan.episodes(result)}-e{plan.eval_seed}{protocol}.json"
 

@@ -93,7 +93,7 @@ def evaluate_row(plan: Plan, row: Row, seed: int, log=print) -> list[Path]:
             if stage not in policies:
                 policies[stage] = (E.checkpoint_policy(plan.run_dir(row.name, seed), stage=stage, reward="R",
                                                        r_goal=1000.0) if row.learned else
-                                   E.baseline_policy(row.policy, "R"))
+                                   E.baseline_policy(row.policy, "R", row.control_dt))
             t0 = time.time()
             res = E.evaluate(scene, policies[stage], episodes, plan.eval_seed, result.protocol)
             res.save(path)

@@ -2,7 +2,8 @@
 
 One entry per (table, algorithm) of the plan (`report/plan.py`), from whatever has finished:
 
-* `table`, `algorithm`, `title`, `learned`, `row` (the plan row that trains it), `stage`;
+* `table`, `algorithm`, `title`, `learned`, `row` (the plan row that trains it), `stage`,
+  `control_dt` (seconds between the evaluated policy's actions);
 * `env_steps` (the budget behind it: num_envs x iterations x restarts, summed over a run when
   its reference is a whole run) and `reference_env_steps` (its reference's, or null);
 * `seeds` (those with every scene evaluated), `planned_seeds`, `complete`;
@@ -26,8 +27,8 @@ import numpy as np
 
 from terranav_jax import metrics as M
 from terranav_jax.report import tables as T
-from terranav_jax.report.plan import (TABLES, Plan, evaluated_stage, evaluation_path, result_budgets, row_config,
-                                      run_state)
+from terranav_jax.report.plan import (TABLES, Plan, evaluated_stage, evaluation_path, result_budgets,
+                                      result_control_dt, row_config, run_state)
 
 TRAINING_KEYS = ("convergence_episode", "convergence_value", "curve_start", "curve_end", "convergence_hours",
                  "train_wall_s")
@@ -95,6 +96,7 @@ def collect_results(plan: Plan) -> list[dict]:
             entry = {
                 "table": result.table, "algorithm": result.algorithm, "title": TABLES[result.table][result.algorithm][0],
                 "learned": row.learned, "row": row.name, "stage": stage, "note": result.note,
+                "control_dt": result_control_dt(plan, row, result),
                 "env_steps": own, "reference": result.reference, "reference_env_steps": ref,
                 "seeds": seeds, "planned_seeds": list(plan.planned_seeds if row.learned else plan.planned_seeds[:1]),
                 "episodes_per_scene": plan.episodes(result), "scenes": list(result.scenes),
@@ -125,7 +127,8 @@ def _who(e: dict) -> str:
     done = f"{len(e['seeds'])}/{len(e['planned_seeds'])} seeds" if e["learned"] else "no training"
     budget = "" if not e["learned"] else f"; {e['env_steps']:,} env steps" + (
         f" (reference {e['reference']}: {e['reference_env_steps']:,})" if e["reference_env_steps"] else "")
-    return f"`{e['row']}`: {done}{budget}" + (f"; {e['note']}" if e.get("note") else "")
+    period = f"; acts every {e['control_dt']:g} s" if e.get("control_dt") is not None else ""
+    return f"`{e['row']}`: {done}{budget}{period}" + (f"; {e['note']}" if e.get("note") else "")
 
 
 def markdown(plan: Plan, results: list[dict]) -> str:

@@ -1,5 +1,5 @@
-# FROZEN: the 0.3 s curriculum as configs/reproduce_dt03.yaml's archived runs were trained
-# (docs/report/dt03/runs/): configs/curriculum.yaml at 09eb50e. A plan compares each archived run
+# FROZEN: the 0.3 s curriculum as configs/reproduce.yaml's Table VII rows were trained (row
+# curriculum_dt03 and the rows that load it; docs/report/runs/): configs/curriculum.yaml at 09eb50e. A plan compares each archived run
 # with its row's config and reports env-step budgets from it, so this file must not change;
 # configs/curriculum.yaml is the default curriculum and may move on (tests/test_reproduce.py
 # checks every archived run against its row).

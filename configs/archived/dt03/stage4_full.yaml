@@ -1,5 +1,5 @@
 # FROZEN: configs/stage4_full.yaml at 09eb50e on the frozen 0.3 s curriculum beside it, as
-# configs/reproduce_dt03.yaml's Table VII rows train it (see curriculum.yaml here).
+# configs/reproduce.yaml's Table VII rows train it (see curriculum.yaml here).
 # Table II, stage 4 (Pose + Image + Point): rugged terrain with obstacles, R = all five terms
 # (r_goal 1000). The pose, image and point encoders are loaded (stages 1, 2, 3) and frozen:
 # only the policy module (LSTM and dueling heads) trains. Alone, this file starts the policy
