@@ -14,9 +14,9 @@
 #
 # Collection: one iteration = one env step of every env, then `updates_per_iteration` gradient
 # steps of `batch_size`, so the replay ratio (samples per env step) is batch_size x
-# updates_per_iteration / num_envs. Stages 1 and 2 step 256 / 128 envs; stages 3 and 4 step 32
-# envs: the schedule that met their bars (a 128-env stage 3 at the same replay ratio learnt
-# less; docs/experiments.md).
+# updates_per_iteration / num_envs. Stages 1 and 2 step 256 / 128 envs, stages 3 and 4 step 128
+# envs at replay ratio 4 (16 updates of 32 an iteration): over seeds 0-2 they met the same bars as
+# 32 envs at that ratio (both miss stage 4's at seed 1) in less wall (docs/experiments.md).
 #
 # Warm start (our choice; Table II loads only encoders): each later stage also loads the
 # `policy` module (LSTM + dueling heads) of a stage before it; the new modality's rows of its
@@ -48,12 +48,13 @@
 # successes left possible to pass the screen or to reach the best), which keeps the same
 # parameters. Restarts: K runs from the same start with their own training keys; the
 # best on validation is kept. They train two at a time (selection.concurrent_restarts, in threads:
-# a 32-env stage keeps about one of two CPU cores busy), with the results of one after another.
+# on two cores they share them), with the results of one after another.
 # Stages 2 and 3 load only stage 1, so they train side by side too (concurrent_stages, default 2).
 # Stopping at a bar (stop_at = the stage's success bar + 0.03): a stage ends at its first
 # validation with at least that success, and its restarts end with it at that iteration (the
 # same iteration whatever the threads' timing). The 0.03 is headroom for the test: the best of
-# many validations overestimates the kept parameters' test success.
+# many validations overestimates the kept parameters' test success. Stage 3 stops at 0.92
+# instead: at 128 envs its first validation of 0.88 came after 26k env steps and tested 0.81.
 name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
@@ -102,22 +103,22 @@ stages:
            r_overturn: -100}    # rough terrain and its collisions (see the header)
     transfer: {load: {pose: stage1_pose, policy: stage1_pose}, freeze: [pose]}
     collection:
-      num_envs: 32
-      chunk_iterations: 75
-      iterations: 3000          # at most 96k env steps (8.0 h of driving) per restart
-      checkpoint_every: 150
+      num_envs: 128
+      chunk_iterations: 25
+      iterations: 750           # at most 96k env steps (8.0 h of driving) per restart
+      checkpoint_every: 50
     learner:
       batch_size: 32
-      updates_per_iteration: 4  # replay ratio 4
+      updates_per_iteration: 16 # replay ratio 16 x 32 / 128 = 4
       gamma: 0.97               # rough terrain (see the header)
       n_step: 3
       huber_delta: 10.0
     replay: {buffer_size: 100000}  # ~0.4 kB per transition (64 float16 points): 40 MB
     selection:
       restarts: 2               # two training keys, the better on validation kept
-      eval_every: 75
+      eval_every: 25            # every 3,200 env steps
       success_bar: 0.85
-      stop_at: 0.88
+      stop_at: 0.92             # see the header
   - name: stage4_full           # Pose + Image + Point, rugged_obstacle, R; encoders frozen
     base: "#stage3_point"       # stage 3's rough-terrain learner and collection, except:
     task: {scenario: rugged_obstacle, modalities: [pose, image, point], reward: R}
@@ -125,7 +126,7 @@ stages:
       load: {pose: stage1_pose, image: stage2_image, point: stage3_point,
              policy: stage3_point}  # both restarts from stage 3's policy (see the header)
       freeze: [pose, image, point]
-    collection: {iterations: 1500}  # at most 48k env steps per restart
+    collection: {iterations: 375}   # at most 48k env steps per restart
     learner: {lr: 3.0e-4}       # fine-tuning stage 3's policy (it starts at ~0.8 validation success)
     replay: {buffer_size: 100000}  # frozen encoders: the replay keeps their features (~0.7 kB per transition)
-    selection: {eval_every: 150, success_bar: 0.90, stop_at: 0.93}
+    selection: {eval_every: 50, success_bar: 0.90, stop_at: 0.93}  # evaluations every 6,400 env steps

@@ -21,7 +21,7 @@ stages:
         policy: models/curriculum-cpu/stage4_full
       freeze: [pose, image, point]    # as in stage 4: only the policy (LSTM + dueling heads) trains
     collection:
-      iterations: 3000                # 96k env steps of 0.3 s
+      iterations: 750                 # 96k env steps of 0.3 s (128 envs)
       eps_init: 0.3                   # starts from a trained policy, not from scratch
     learner: {lr: 3.0e-4}             # fine-tuning, as stage 4 (lr 1e-3 gave the same validation at 0.1 s)
-    selection: {restarts: 1, eval_every: 150, success_bar: 0.85}
+    selection: {restarts: 1, eval_every: 50, success_bar: 0.85}

@@ -1455,6 +1455,10 @@ def test_shipped_sensor_configs_validate():
         == ["stage3_point", "stage3_point"]
     assert cfg.stages[3].selection.screen_floor == 0.7 and cfg.stages[3].selection.restarts == 2
     assert [s.learner.batch_size for s in cfg.stages] == [1024, 32, 32, 32]
+    # every stage steps at least 128 envs (issue 22), at the replay ratios the header gives
+    assert [s.collection.num_envs for s in cfg.stages] == [256, 128, 128, 128]
+    assert [s.learner.batch_size * s.learner.updates_per_iteration / s.collection.num_envs for s in cfg.stages] \
+        == [16, 2, 4, 4]
     (five,) = load_config(CONFIG_DIR / "stage5_mixed.yaml", check_sources=False).stages  # stage 4 on a mixture
     assert (five.task.scenario, five.task.reward, five.transfer.freeze) == ("train_mixed", "R", ("pose", "image", "point"))
     assert five.learner.gamma == cfg.stages[3].learner.gamma and five.learner.lr == 3e-4
