@@ -1,7 +1,7 @@
 # Stage 4 (configs/stage4_full.yaml) with 256 envs and the same replay ratio (16 updates of 32
 # per iteration: 16 x 32 / 256 = 2): the wide schedule the benchmark times,
 #   python -m terranav_jax.benchmark --sizes '' --train --train-config configs/bench/stage4_256.yaml
-# It trains too (same loads as stage4_full.yaml), but the shipped curriculum's stage 4 is 32 envs.
+# It trains too (same loads as stage4_full.yaml), but the curriculum's stage 4 is 128 envs at replay ratio 4.
 name: stage4_256
 seed: 0
 net_preset: cpu
