@@ -7,7 +7,7 @@
 #
 # Two curricula, two control periods, each table within one: Tables IV-VI are the archive's
 # curriculum acting every 0.1 s (configs/archived/, row `curriculum`) and the rows compared with
-# it; Table VII is the default curriculum acting every 0.3 s (configs/archived/dt03/, row
+# it; Table VII is the curriculum of 09eb50e acting every 0.3 s (configs/archived/dt03/, row
 # `curriculum_dt03`) and every other perception trained as its stage 4, the straight policy at
 # 0.3 s too. results.json and RESULTS.md give every row's control period (`control_dt`).
 #
@@ -45,7 +45,7 @@ rows:
       - {table: V, algorithm: pose_rugged_open, stage: stage1_pose}
       - {table: V, algorithm: pose_point_rugged_open, stage: stage3_point}
 
-  # Table VII, every row acting every 0.3 s: the default curriculum (configs/curriculum.yaml at
+  # Table VII, every row acting every 0.3 s: the 0.3 s curriculum (configs/curriculum.yaml at
   # 09eb50e, frozen as configs/archived/dt03/) as Pose+Image+Point, and the other perceptions each
   # as its stage 4 (its learner, collection, selection and restarts; rugged_obstacle, reward R) on
   # that seed's curriculum modules.
