@@ -456,6 +456,42 @@ def test_structured_sor_equals_brute_force_on_random_worlds():
         assert differ <= 1, (cfg.grid, differ)
 
 
+def test_sor_skips_only_work_that_cannot_change_it():
+    """`mean_knn_structured` skips, per batch, the obstacle queries when no cloud has a valid
+    obstacle point and the other slots' points when every bound beats the k-th nearest: the
+    same mean k-NN distances, bit for bit, as computing everything, in batches that take each
+    path (no solid in the box; solids in the box, none near another; solids nearly touching)."""
+    for cfg in (PointConfig.paper(), PointConfig(n_outliers=16)):
+        n_lat, sp = cfg.grid**2, cfg.obstacle_points
+        n_obs = 3 * sp
+
+        def knn(P, ok, R, skip, cfg=cfg):
+            i, j = jax.vmap(lambda P, R: SOR.lattice_coords(cfg, P, R))(P, R)
+            return SOR.mean_knn_structured(cfg, P, ok, i, j, sp, skip=skip, return_skips=True)
+
+        knn_j = jax.jit(knn, static_argnums=3)
+        hf, obs, pos, R = _worlds(range(40, 52), tilt=10.0)
+        keys = jax.random.split(jax.random.PRNGKey(7), 12)
+        maps = jax.jit(jax.vmap(lambda *a, cfg=cfg: PT.map_points(cfg, *a)))
+        P, ok = maps(hf, obs, pos, R, keys)
+        # each world alone: does it need the other slots' points?
+        cross = np.array([bool(knn_j(P[e:e + 1], ok[e:e + 1], R[e:e + 1], True)[1]["cross"]) for e in range(12)])
+        has_obs = np.asarray(ok[:, n_lat:n_lat + n_obs]).any(1)
+        assert cross.any() and (has_obs & ~cross).any(), (cross, has_obs)
+        far = dataclasses.replace(obs, pos=obs.pos + jnp.array([60.0, 0.0, 0.0]))
+        Pf, okf = maps(hf, far, pos, R, keys)
+        assert not np.asarray(okf[:, n_lat:n_lat + n_obs]).any()
+        apart = np.nonzero(has_obs & ~cross)[0]
+        batches = {"no solid": (Pf, okf, R, (False, False)),
+                   "apart": (P[apart], ok[apart], R[apart], (True, False)),
+                   "all": (P, ok, R, (True, True))}
+        for name, (Pb, okb, Rb, expect) in batches.items():
+            md, skips = knn_j(Pb, okb, Rb, True)
+            full, _ = knn_j(Pb, okb, Rb, False)
+            assert (bool(skips["obstacles"]), bool(skips["cross"])) == expect, name
+            np.testing.assert_array_equal(np.asarray(md), np.asarray(full), err_msg=name)
+
+
 def test_sor_removes_injected_outliers():
     cfg = PointConfig()
     g = (np.arange(14) + 0.5) / 14 * 5 - 2.5

@@ -39,19 +39,29 @@ def chunk_size(chunk: int, n: int, backend: str | None = None) -> int:
     return -(-n // n_chunks)
 
 
-def map_in_chunks(fn, args, chunk: int):
+def map_in_chunks(fn, args, chunk: int, batched: bool = False):
     """fn vmapped over the leading axis of every leaf of ``args``, chunk envs at a time (on CPU;
-    one vmap over the whole batch elsewhere, see `chunk_size`)."""
+    one vmap over the whole batch elsewhere, see `chunk_size`). ``batched``: fn already takes a
+    batch (a chunk of envs at a time), e.g. to decide per chunk what work it can skip."""
     leaves = jax.tree.leaves(args)
     n = leaves[0].shape[0]
     chunk = chunk_size(chunk, n)
+    over = fn if batched else jax.vmap(fn)
     if chunk == n:
-        return jax.vmap(fn)(*args)
+        return over(*args)
     n_chunks = -(-n // chunk)
     n_pad = n_chunks * chunk - n
     xs = jax.tree.map(lambda x: pad_batch(x, n_pad).reshape((n_chunks, chunk) + x.shape[1:]), args)
-    out = jax.lax.map(lambda c: jax.vmap(fn)(*c), xs)
+    out = jax.lax.map(lambda c: over(*c), xs)
     return jax.tree.map(lambda y: y.reshape((n_chunks * chunk,) + y.shape[2:])[:n], out)
+
+
+def one_env(batched_fn):
+    """A per-env function from one that takes a batch: a batch of one."""
+    def fn(*args):
+        out = batched_fn(*jax.tree.map(lambda x: jnp.asarray(x)[None], args))
+        return jax.tree.map(lambda y: y[0], out)
+    return fn
 
 
 def broadcast_unbatched(args, in_batched, axis_size):
@@ -62,11 +72,12 @@ def staged_vmap(stages):
     """Compose per-env stages ``[(fn, chunk), ...]``: stage i's outputs (a tuple) are stage
     i+1's arguments. Unbatched calls run the stages in turn; under `jax.vmap` each stage runs
     over the whole batch, in chunks of ``chunk`` envs (lax.map) or, for chunk None, as one
-    plain vmap (better for long loops over small per-env arrays, e.g. FPS)."""
+    plain vmap (better for long loops over small per-env arrays, e.g. FPS). A stage
+    ``(fn, chunk, True)`` takes a batch itself (a chunk at a time; one env is a batch of one)."""
 
     def run(*args):
-        for fn, _ in stages:
-            args = fn(*args)
+        for fn, _, *batched in stages:
+            args = one_env(fn)(*args) if batched and batched[0] else fn(*args)
         return args
 
     @custom_vmap
@@ -76,8 +87,12 @@ def staged_vmap(stages):
     @f.def_vmap
     def _rule(axis_size, in_batched, *args):
         args = tuple(broadcast_unbatched(list(args), in_batched, axis_size))
-        for fn, chunk in stages:
-            args = jax.vmap(fn)(*args) if chunk is None else map_in_chunks(fn, args, chunk)
+        for fn, chunk, *batched in stages:
+            batched = bool(batched and batched[0])
+            if chunk is None:
+                args = fn(*args) if batched else jax.vmap(fn)(*args)
+            else:
+                args = map_in_chunks(fn, args, chunk, batched)
         return args, jax.tree.map(lambda _: True, args)
 
     return f

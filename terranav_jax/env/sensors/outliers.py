@@ -129,81 +129,178 @@ def _lattice_slabs(G, P_lat, v_lat):
     return jnp.stack(out, 1)
 
 
-def _mean_knn_structured(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int):
-    """Mean k-NN distance of every point, searching only where its neighbours can be.
+def _split(cfg: PointConfig, C: int):
+    """Row counts of the map's layout: (lattice, obstacle, outlier) rows of a C-point cloud."""
+    n_lat = cfg.grid * cfg.grid
+    return n_lat, C - n_lat - cfg.n_outliers, cfg.n_outliers
 
-    Rows of P: the G x G terrain lattice (row-major), then the points of the sampled obstacle
-    slots, then the outliers (see `map_points`). Candidates per query:
+
+def _wall_candidates(cfg: PointConfig, P, valid, lat_i, lat_j):
+    """Obstacle candidates of each lattice point (L, 9 WALL_CAP): the lowest WALL_CAP obstacle
+    points of each cell within +-WALL_STENCIL, as squared distances (inf where none)."""
+    G = cfg.grid
+    n_lat, n_obs, _ = _split(cfg, P.shape[0])
+    own = jnp.arange(P.shape[0], dtype=jnp.int32)
+    li, lj = own[:n_lat] % G, own[:n_lat] // G  # a lattice point's own cell
+    obs_rows = own[n_lat:n_lat + n_obs]
+    oi, oj = lat_i[n_lat:n_lat + n_obs], lat_j[n_lat:n_lat + n_obs]
+    in_grid = (oi >= 0) & (oi < G) & (oj >= 0) & (oj < G) & valid[n_lat:n_lat + n_obs]
+    cell = jnp.where(in_grid, oj * G + oi, n_lat)  # off-grid / invalid points sort last
+    order = jnp.lexsort((P[n_lat:n_lat + n_obs, 2], cell))  # by cell, lowest first
+    cell_sorted = cell[order]
+    start = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="left")
+    end = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="right")
+    offs = np.array([(di, dj) for dj in range(-WALL_STENCIL, WALL_STENCIL + 1)
+                     for di in range(-WALL_STENCIL, WALL_STENCIL + 1)], np.int32)
+    ci, cj = li[:, None] + offs[None, :, 0], lj[:, None] + offs[None, :, 1]
+    inside = (ci >= 0) & (ci < G) & (cj >= 0) & (cj < G)
+    c = jnp.clip(cj, 0, G - 1) * G + jnp.clip(ci, 0, G - 1)  # (L, 9)
+    slot = start[c][:, :, None] + jnp.arange(WALL_CAP)[None, None, :]  # (L, 9, cap)
+    w_ok = (inside[:, :, None] & (slot < end[c][:, :, None])).reshape(n_lat, -1)
+    w_cand = obs_rows[order[jnp.minimum(slot, n_obs - 1)]].reshape(n_lat, -1)
+    return _d2(P, own[:n_lat], w_cand, w_ok)
+
+
+def _lattice_md(cfg: PointConfig, P, valid, lat_i, lat_j, walls: bool):
+    """Mean k-NN distance of the lattice points: the lattice within +-STENCIL cells, the
+    obstacle points of `_wall_candidates` (only if ``walls``: without valid obstacle points
+    they are all inf and change nothing) and every outlier."""
+    n_lat, n_obs, n_out = _split(cfg, P.shape[0])
+    v_lat = valid[:n_lat]
+    parts = [_lattice_slabs(cfg.grid, P[:n_lat], v_lat)]
+    if walls and n_obs > 0:
+        parts.append(_wall_candidates(cfg, P, valid, lat_i, lat_j))
+    if n_out > 0:
+        parts.append(_d2_dense(P[:n_lat], P[n_lat + n_obs:], valid[n_lat + n_obs:][None, :]))
+    return _mean_knn(cfg, jnp.where(v_lat[:, None], jnp.concatenate(parts, 1), jnp.inf))
+
+
+def _obstacle_near(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int):
+    """The sor_k smallest squared distances (ascending, sor_k arrays (n_obs,)) of each obstacle
+    point to the points of its own slot, the lattice within +-STENCIL cells of its own cell and
+    the outliers. Slot by slot: an (S, P, P) block, not the (S P)^2 matrix of every pair."""
+    n_lat, n_obs, n_out = _split(cfg, P.shape[0])
+    own = jnp.arange(P.shape[0], dtype=jnp.int32)
+    obs_rows = own[n_lat:n_lat + n_obs]
+    P_obs, v_obs = P[n_lat:n_lat + n_obs], valid[n_lat:n_lat + n_obs]
+    n_slots = n_obs // slot_points
+    P_slot = P_obs.reshape(n_slots, slot_points, 3)
+    v_slot = v_obs.reshape(n_slots, slot_points)
+    not_self = ~jnp.eye(slot_points, dtype=bool)
+    own_block = jax.vmap(lambda A, v: _d2_dense(A, A, v[None, :] & not_self))(P_slot, v_slot)
+    cand, ok = _lattice_stencil(cfg.grid, lat_i[n_lat:n_lat + n_obs], lat_j[n_lat:n_lat + n_obs], valid, obs_rows)
+    parts = [own_block.reshape(n_obs, slot_points), _d2(P, obs_rows, cand, ok)]
+    if n_out > 0:
+        parts.append(_d2_dense(P_obs, P[n_lat + n_obs:], valid[n_lat + n_obs:][None, :]))
+    return _k_smallest(jnp.where(v_obs[:, None], jnp.concatenate(parts, 1), jnp.inf), cfg.sor_k)
+
+
+def _cross_near(cfg: PointConfig, P, valid, slot_points: int):
+    """The CROSS_SLOT_K smallest squared distances (ascending) of each obstacle point to the
+    points of the other slots: (S, P, (S-1) P) blocks."""
+    n_lat, n_obs, _ = _split(cfg, P.shape[0])
+    P_obs, v_obs = P[n_lat:n_lat + n_obs], valid[n_lat:n_lat + n_obs]
+    n_slots = n_obs // slot_points
+    others = np.array([[t * slot_points + j for t in range(n_slots) if t != s for j in range(slot_points)]
+                       for s in range(n_slots)], np.int32)  # (S, (S-1) P), static
+    cross = jax.vmap(lambda A, B, v: _d2_dense(A, B, v[None, :]))(
+        P_obs.reshape(n_slots, slot_points, 3), P_obs[others], v_obs[others])
+    cross = jnp.where(v_obs[:, None], cross.reshape(n_obs, -1), jnp.inf)
+    return _k_smallest(cross, min(CROSS_SLOT_K, cfg.sor_k))
+
+
+def _cross_bound(cfg: PointConfig, P, valid, slot_points: int):
+    """(n_obs,) a lower bound of each obstacle point's squared distance to every point of the
+    other slots: its squared distance to their valid points' bounding boxes (inf: none)."""
+    n_lat, n_obs, _ = _split(cfg, P.shape[0])
+    n_slots = n_obs // slot_points
+    P_slot = P[n_lat:n_lat + n_obs].reshape(n_slots, slot_points, 3)
+    v_slot = valid[n_lat:n_lat + n_obs].reshape(n_slots, slot_points, 1)
+    lo = jnp.min(jnp.where(v_slot, P_slot, jnp.inf), 1)  # (S, 3)
+    hi = jnp.max(jnp.where(v_slot, P_slot, -jnp.inf), 1)
+    gap = jnp.maximum(jnp.maximum(lo[None, None] - P_slot[:, :, None], P_slot[:, :, None] - hi[None, None]), 0.0)
+    d2 = jnp.sum(gap * gap, -1)  # (S, P, S): to every slot's box
+    d2 = jnp.where(np.eye(n_slots, dtype=bool)[:, None, :], jnp.inf, d2)  # not its own
+    return jnp.min(d2, -1).reshape(n_obs)
+
+
+# Skipping the other slots' points needs each point's bound to beat its k-th nearest by this
+# much (m^2): more than the rounding of the squared distances (~1e-5 m^2 within the box).
+CROSS_SKIP_MARGIN = 1e-3
+
+
+def _outlier_md(cfg: PointConfig, P, valid):
+    """Mean k-NN distance of the outliers: brute force against every point (they are few)."""
+    n_lat, n_obs, n_out = _split(cfg, P.shape[0])
+    own = jnp.arange(P.shape[0], dtype=jnp.int32)
+    ok = valid[n_lat + n_obs:, None] & valid[None, :] & (own[n_lat + n_obs:, None] != own[None, :])
+    return _mean_knn(cfg, _d2_dense(P[n_lat + n_obs:], P, ok))
+
+
+def mean_knn_structured(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int, skip: bool = True,
+                        return_skips: bool = False):
+    """Mean k-NN distance of every point of a BATCH of clouds (B, C, 3), searching only where its
+    neighbours can be.
+
+    Rows of each cloud: the G x G terrain lattice (row-major), then the points of the sampled
+    obstacle slots, then the outliers (see `map_points`). Candidates per query:
 
     * lattice point: the lattice points within +-STENCIL cells; the obstacle points in the
       cells within +-WALL_STENCIL, the lowest WALL_CAP per cell (a wall stacks its rings in
       one cell; the lowest are nearest the ground); every outlier;
     * obstacle point: every point of its own slot, the lattice points within +-STENCIL cells
-      of its own cell, every outlier, and the CROSS_SLOT_K nearest points of the other slots;
+      of its own cell, every outlier, and the CROSS_SLOT_K nearest points of the other slots
+      (exact unless more of a point's k nearest lie on other solids);
     * outlier: every point (they are few and far from everything).
+
+    With ``skip`` (the default) the batch leaves out the work that cannot change its numbers:
+    every obstacle query and lattice-to-obstacle candidate when no cloud of the batch has a valid
+    obstacle point (in most steps no solid is in the crop box), and the other slots' points when
+    each obstacle point's bounding-box distance to them (`_cross_bound`) exceeds its k-th nearest
+    so far (solids rarely nearly touch). The same numbers either way (test); the decisions are
+    per batch, so under `staged_vmap` per chunk of envs. ``return_skips``: also return what the
+    batch computed, {"obstacles": any obstacle query, "cross": the other slots' points} (bools).
     """
-    G = cfg.grid
-    n_lat = G * G
-    C = P.shape[0]
-    n_obs = C - n_lat - cfg.n_outliers
-    own = jnp.arange(C, dtype=jnp.int32)
-    v_lat, v_obs, v_out = valid[:n_lat], valid[n_lat:n_lat + n_obs], valid[n_lat + n_obs:]
-    P_lat, P_obs, P_out = P[:n_lat], P[n_lat:n_lat + n_obs], P[n_lat + n_obs:]
-    li, lj = own[:n_lat] % G, own[:n_lat] // G  # a lattice point's own cell
-    # -- lattice queries
-    parts = [_lattice_slabs(G, P_lat, v_lat)]
-    if n_obs > 0:
-        obs_rows = own[n_lat:n_lat + n_obs]
-        oi, oj = lat_i[n_lat:n_lat + n_obs], lat_j[n_lat:n_lat + n_obs]
-        in_grid = (oi >= 0) & (oi < G) & (oj >= 0) & (oj < G) & v_obs
-        cell = jnp.where(in_grid, oj * G + oi, n_lat)  # off-grid / invalid points sort last
-        order = jnp.lexsort((P_obs[:, 2], cell))  # by cell, lowest first
-        cell_sorted = cell[order]
-        start = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="left")
-        end = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="right")
-        offs = np.array([(di, dj) for dj in range(-WALL_STENCIL, WALL_STENCIL + 1)
-                         for di in range(-WALL_STENCIL, WALL_STENCIL + 1)], np.int32)
-        ci, cj = li[:, None] + offs[None, :, 0], lj[:, None] + offs[None, :, 1]
-        inside = (ci >= 0) & (ci < G) & (cj >= 0) & (cj < G)
-        c = jnp.clip(cj, 0, G - 1) * G + jnp.clip(ci, 0, G - 1)  # (L, 9)
-        slot = start[c][:, :, None] + jnp.arange(WALL_CAP)[None, None, :]  # (L, 9, cap)
-        w_ok = (inside[:, :, None] & (slot < end[c][:, :, None])).reshape(n_lat, -1)
-        w_cand = obs_rows[order[jnp.minimum(slot, n_obs - 1)]].reshape(n_lat, -1)
-        parts.append(_d2(P, own[:n_lat], w_cand, w_ok))
-    if cfg.n_outliers > 0:
-        parts.append(_d2_dense(P_lat, P_out, v_out[None, :]))
-    d2 = jnp.concatenate(parts, 1)
-    md = [_mean_knn(cfg, jnp.where(v_lat[:, None], d2, jnp.inf))]
-    # -- obstacle queries: the k nearest in their own slot, the lattice around them and the
-    # outliers, merged with the CROSS_SLOT_K nearest of the other slots (exact unless more of
-    # a point's k nearest lie on other solids)
-    # Slot by slot (blocks of slot_points rows): an (S, P, P) own block and an (S, P, (S-1) P)
-    # block of the other slots, not the (S P)^2 matrix of every obstacle pair (half the work, the
-    # same numbers: each entry is the same `_d2_dense` expression).
+    n_lat, n_obs, n_out = _split(cfg, P.shape[1])
+    B = P.shape[0]
+    per_env = lambda f, *a: jax.vmap(lambda P, v, i, j: f(cfg, P, v, i, j, *a))(P, valid, lat_i, lat_j)  # noqa: E731
+    v_obs = valid[:, n_lat:n_lat + n_obs]
+    any_obs = jnp.any(v_obs) if skip else jnp.bool_(True)
+    md = [jax.lax.cond(any_obs, lambda: per_env(_lattice_md, True), lambda: per_env(_lattice_md, False))
+          if n_obs > 0 else per_env(_lattice_md, False)]
     if n_obs > 0:
         n_slots = n_obs // slot_points
-        P_slot = P_obs.reshape(n_slots, slot_points, 3)
-        v_slot = v_obs.reshape(n_slots, slot_points)
-        not_self = ~jnp.eye(slot_points, dtype=bool)
-        own_block = jax.vmap(lambda A, v: _d2_dense(A, A, v[None, :] & not_self))(P_slot, v_slot)
-        cand, ok = _lattice_stencil(G, oi, oj, valid, obs_rows)
-        parts = [own_block.reshape(n_obs, slot_points), _d2(P, obs_rows, cand, ok)]
-        if cfg.n_outliers > 0:
-            parts.append(_d2_dense(P_obs, P_out, v_out[None, :]))
-        d2 = jnp.where(v_obs[:, None], jnp.concatenate(parts, 1), jnp.inf)
-        near = _k_smallest(d2, cfg.sor_k)
-        if n_slots > 1:
-            others = np.array([[t * slot_points + j for t in range(n_slots) if t != s for j in range(slot_points)]
-                               for s in range(n_slots)], np.int32)  # (S, (S-1) P), static
-            cross = jax.vmap(lambda A, B, v: _d2_dense(A, B, v[None, :]))(P_slot, P_obs[others], v_obs[others])
-            cross = jnp.where(v_obs[:, None], cross.reshape(n_obs, -1), jnp.inf)
-            near = _merge_smallest(near, _k_smallest(cross, min(CROSS_SLOT_K, cfg.sor_k)))
-        md.append(jnp.mean(jnp.sqrt(jnp.stack(near, 0)), 0))
-    # -- outlier queries: brute force against every point
-    if cfg.n_outliers > 0:
-        ok = v_out[:, None] & valid[None, :] & (own[n_lat + n_obs:, None] != own[None, :])
-        md.append(_mean_knn(cfg, _d2_dense(P_out, P, ok)))
-    return jnp.concatenate(md)
+
+        def obstacles():
+            near, needed = per_env(_obstacle_near, slot_points), jnp.bool_(n_slots > 1)
+            if n_slots > 1:
+                def with_cross(near):
+                    cross = jax.vmap(lambda P, v: _cross_near(cfg, P, v, slot_points))(P, valid)
+                    return _merge_smallest(near, cross)
+
+                if skip:
+                    bound = jax.vmap(lambda P, v: _cross_bound(cfg, P, v, slot_points))(P, valid)
+                    beaten = jnp.isinf(bound) | (bound > near[-1] + CROSS_SKIP_MARGIN)
+                    needed = jnp.any(v_obs & ~beaten)
+                    near = jax.lax.cond(needed, with_cross, lambda near: list(near), near)
+                else:
+                    near = with_cross(near)
+            return jnp.mean(jnp.sqrt(jnp.stack(near, 0)), 0), needed
+
+        md_obs, cross = jax.lax.cond(any_obs, obstacles,
+                                     lambda: (jnp.full((B, n_obs), jnp.inf, jnp.float32), jnp.bool_(False)))
+        md.append(md_obs)
+    else:
+        cross = jnp.bool_(False)
+    if n_out > 0:
+        md.append(jax.vmap(lambda P, v: _outlier_md(cfg, P, v))(P, valid))
+    md = jnp.concatenate(md, 1)
+    return (md, {"obstacles": any_obs & (n_obs > 0), "cross": cross}) if return_skips else md
+
+
+def _mean_knn_structured(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int):
+    """`mean_knn_structured` of one cloud (C, 3)."""
+    return mean_knn_structured(cfg, P[None], valid[None], lat_i[None], lat_j[None], slot_points)[0]
 
 
 def sor_mask_lattice(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int | None = None):

@@ -28,7 +28,9 @@ Pipeline for one env (all shapes static; validity masks instead of dynamic sizes
    layout (`outliers.sor_mask_lattice`): lattice points look at lattice cells within +-2 and at the
    lowest obstacle points of the cells within +-1, obstacle points at their own solid and the
    lattice around them, outliers at everything. That gives the brute-force answer (`sor_mask`)
-   but where two solids nearly touch, at ~1/7 of the C x C cost.
+   but where two solids nearly touch, at ~1/7 of the C x C cost. A chunk of envs skips what
+   cannot change its numbers: every obstacle query when none of its clouds has a solid in
+   the box, and the other solids' points when no two solids are close enough to matter.
 5. *N points*: when at most ``n_points`` survive, all of them, by compaction; otherwise the
    ``n_points`` with the largest `sampling_scale`, a coarse-to-fine thinning of the map's
    regular layouts as FPS would do it (`sampling.select_points`). The paper samples with farthest-point sampling (`farthest_point_sampling`
@@ -53,9 +55,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from terranav_jax.env.sensors.batching import staged_vmap
+from terranav_jax.env.sensors.batching import one_env, staged_vmap
 from terranav_jax.env.sensors.geometry import inside_obstacles, terrain_height
-from terranav_jax.env.sensors.outliers import _mean_knn_structured, _sor_verdict, lattice_coords
+from terranav_jax.env.sensors.outliers import _sor_verdict, lattice_coords, mean_knn_structured
 from terranav_jax.env.sensors.sampling import farthest_point_sampling, sampling_scale, select_points
 from terranav_jax.env.world import BOX
 
@@ -219,25 +221,38 @@ def map_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
     # to the vehicle frame: R^T (p - pos)
     d = P - pos
     Pv = jnp.stack([d[:, 0] * R[0, k] + d[:, 1] * R[1, k] + d[:, 2] * R[2, k] for k in range(3)], -1)
-    if cfg.n_outliers > 0:
+    ok = ok & jnp.all(jnp.abs(Pv - cfg.box_centre) <= jnp.asarray(cfg.box, jnp.float32), -1)
+    if cfg.n_outliers > 0:  # uniform in the crop box
         box = jnp.asarray(cfg.box, jnp.float32)
         out = jax.random.uniform(k_out, (cfg.n_outliers, 3), jnp.float32, -1.0, 1.0) * box + cfg.box_centre
         Pv = jnp.concatenate([Pv, out], 0)
         ok = jnp.concatenate([ok, jnp.ones(cfg.n_outliers, bool)], 0)
-    inbox = jnp.all(jnp.abs(Pv - cfg.box_centre) <= jnp.asarray(cfg.box, jnp.float32), -1)
-    return Pv, ok & inbox
+    return Pv, ok
+
+
+def _stage_sor_batch(cfg, hf, obstacles, chassis_pos, chassis_xmat, key):
+    """Map points, SOR's verdict and FPS scales of a batch of envs (every argument batched):
+    one batch shares `mean_knn_structured`'s decisions on what it can skip."""
+    P, ok = jax.vmap(lambda *a: map_points(cfg, *a))(hf, obstacles, chassis_pos, chassis_xmat, key)
+    lat_i, lat_j = jax.vmap(lambda P, R: lattice_coords(cfg, P, R))(P, chassis_xmat)
+    slot_points = cfg.obstacle_points if obstacles is not None else 1
+    md = mean_knn_structured(cfg, P, ok, lat_i, lat_j, slot_points)
+    keep = jax.vmap(lambda m, o: _sor_verdict(cfg, m, o))(md, ok)
+
+    def scale(obstacles, chassis_pos, chassis_xmat):
+        slots = None
+        if obstacles is not None:  # the slots map_points sampled (nearest the box centre)
+            R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+            head = R[:2, 0] * jax.lax.rsqrt(jnp.maximum(R[0, 0] ** 2 + R[1, 0] ** 2, 1e-12))
+            slots = nearest_slots(cfg, obstacles, jnp.asarray(chassis_pos, jnp.float32)[:2] + cfg.box_forward * head)
+        return sampling_scale(cfg, obstacles, slots)
+
+    return P, keep, jax.vmap(scale)(obstacles, chassis_pos, chassis_xmat)
 
 
 def _stage_sor(cfg, hf, obstacles, chassis_pos, chassis_xmat, key):
-    P, ok = map_points(cfg, hf, obstacles, chassis_pos, chassis_xmat, key)
-    slot_points = cfg.obstacle_points if obstacles is not None else 1
-    md = _mean_knn_structured(cfg, P, ok, *lattice_coords(cfg, P, chassis_xmat), slot_points)
-    slots = None
-    if obstacles is not None:  # the slots map_points sampled (nearest the box centre)
-        R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
-        head = R[:2, 0] * jax.lax.rsqrt(jnp.maximum(R[0, 0] ** 2 + R[1, 0] ** 2, 1e-12))
-        slots = nearest_slots(cfg, obstacles, jnp.asarray(chassis_pos, jnp.float32)[:2] + cfg.box_forward * head)
-    return P, _sor_verdict(cfg, md, ok), sampling_scale(cfg, obstacles, slots)
+    """`_stage_sor_batch` of one env."""
+    return one_env(lambda *a: _stage_sor_batch(cfg, *a))(hf, obstacles, chassis_pos, chassis_xmat, key)
 
 
 def _stage_select(cfg, P, keep, scale):
@@ -272,7 +287,8 @@ def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key
     fn = _FNS.get(cfg)
     if fn is None:
         fn = _FNS[cfg] = staged_vmap(
-            [(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk), (lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]
+            [(lambda *a: _stage_sor_batch(cfg, *a), cfg.env_chunk, True),
+             (lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]
         )
     xmat = jnp.asarray(chassis_xmat, jnp.float32)
     if cfg.frame == "heading":
