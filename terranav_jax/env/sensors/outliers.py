@@ -47,6 +47,20 @@ def _k_smallest(d2, k: int):
     return out
 
 
+def _smallest_of_columns(cols, k: int):
+    """The k smallest DISTINCT values of each row (ascending, k arrays (Q,), inf where fewer),
+    streamed over columns given as a list of (Q,) arrays: one insertion pass that XLA fuses into
+    a single loop, no (Q, S) matrix and no k passes over it. The same numbers as `_k_smallest`
+    of the stacked columns (exactly tied values count once there too)."""
+    best = [jnp.full(cols[0].shape, jnp.inf, jnp.float32) for _ in range(k)]
+    for x in cols:
+        for i in range(k):
+            lo = jnp.minimum(best[i], x)
+            x = jnp.where(x == best[i], jnp.inf, jnp.maximum(best[i], x))
+            best[i] = lo
+    return best
+
+
 def _merge_smallest(best, more):
     """The len(best) smallest of two ascending lists of per-row values (insertion)."""
     best = list(best)
@@ -137,42 +151,58 @@ def _split(cfg: PointConfig, C: int):
 
 def _wall_candidates(cfg: PointConfig, P, valid, lat_i, lat_j):
     """Obstacle candidates of each lattice point (L, 9 WALL_CAP): the lowest WALL_CAP obstacle
-    points of each cell within +-WALL_STENCIL, as squared distances (inf where none)."""
+    points of each cell within +-WALL_STENCIL, as squared distances (inf where none). Each
+    cell's lowest points come from WALL_CAP rounds of segment minima (lowest z, then lowest
+    row among equal z), not from sorting the obstacle points."""
     G = cfg.grid
     n_lat, n_obs, _ = _split(cfg, P.shape[0])
     own = jnp.arange(P.shape[0], dtype=jnp.int32)
     li, lj = own[:n_lat] % G, own[:n_lat] // G  # a lattice point's own cell
-    obs_rows = own[n_lat:n_lat + n_obs]
     oi, oj = lat_i[n_lat:n_lat + n_obs], lat_j[n_lat:n_lat + n_obs]
     in_grid = (oi >= 0) & (oi < G) & (oj >= 0) & (oj < G) & valid[n_lat:n_lat + n_obs]
-    cell = jnp.where(in_grid, oj * G + oi, n_lat)  # off-grid / invalid points sort last
-    order = jnp.lexsort((P[n_lat:n_lat + n_obs, 2], cell))  # by cell, lowest first
-    cell_sorted = cell[order]
-    start = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="left")
-    end = jnp.searchsorted(cell_sorted, jnp.arange(n_lat, dtype=cell.dtype), side="right")
+    cell = jnp.where(in_grid, oj * G + oi, n_lat)  # off-grid / invalid points: a dump cell
+    z = P[n_lat:n_lat + n_obs, 2]
+    rows = jnp.arange(n_obs, dtype=jnp.int32)
+    taken = jnp.zeros((n_obs,), bool)
+    lowest = []  # per round: (n_lat + 1,) row of each cell's next-lowest point (n_obs: none)
+    for _ in range(WALL_CAP):
+        zc = jnp.where(taken, jnp.inf, z)
+        z_min = jax.ops.segment_min(zc, cell, num_segments=n_lat + 1)
+        first = jax.ops.segment_min(jnp.where((zc == z_min[cell]) & ~taken, rows, n_obs), cell,
+                                    num_segments=n_lat + 1)
+        lowest.append(first)
+        taken = taken | (rows == first[cell])
     offs = np.array([(di, dj) for dj in range(-WALL_STENCIL, WALL_STENCIL + 1)
                      for di in range(-WALL_STENCIL, WALL_STENCIL + 1)], np.int32)
     ci, cj = li[:, None] + offs[None, :, 0], lj[:, None] + offs[None, :, 1]
     inside = (ci >= 0) & (ci < G) & (cj >= 0) & (cj < G)
     c = jnp.clip(cj, 0, G - 1) * G + jnp.clip(ci, 0, G - 1)  # (L, 9)
-    slot = start[c][:, :, None] + jnp.arange(WALL_CAP)[None, None, :]  # (L, 9, cap)
-    w_ok = (inside[:, :, None] & (slot < end[c][:, :, None])).reshape(n_lat, -1)
-    w_cand = obs_rows[order[jnp.minimum(slot, n_obs - 1)]].reshape(n_lat, -1)
+    slot = jnp.stack([low[c] for low in lowest], -1)  # (L, 9, cap) obstacle rows, n_obs: none
+    w_ok = (inside[:, :, None] & (slot < n_obs)).reshape(n_lat, -1)
+    w_cand = (n_lat + jnp.minimum(slot, n_obs - 1)).reshape(n_lat, -1)
     return _d2(P, own[:n_lat], w_cand, w_ok)
 
 
 def _lattice_md(cfg: PointConfig, P, valid, lat_i, lat_j, walls: bool):
     """Mean k-NN distance of the lattice points: the lattice within +-STENCIL cells, the
     obstacle points of `_wall_candidates` (only if ``walls``: without valid obstacle points
-    they are all inf and change nothing) and every outlier."""
+    they are all inf and change nothing) and every outlier; streamed column by column."""
     n_lat, n_obs, n_out = _split(cfg, P.shape[0])
     v_lat = valid[:n_lat]
-    parts = [_lattice_slabs(cfg.grid, P[:n_lat], v_lat)]
+    slabs = _lattice_slabs(cfg.grid, P[:n_lat], v_lat)
+    cols = [slabs[:, c] for c in range(slabs.shape[1])]
     if walls and n_obs > 0:
-        parts.append(_wall_candidates(cfg, P, valid, lat_i, lat_j))
+        w = _wall_candidates(cfg, P, valid, lat_i, lat_j)
+        cols += [w[:, c] for c in range(w.shape[1])]
     if n_out > 0:
-        parts.append(_d2_dense(P[:n_lat], P[n_lat + n_obs:], valid[n_lat + n_obs:][None, :]))
-    return _mean_knn(cfg, jnp.where(v_lat[:, None], jnp.concatenate(parts, 1), jnp.inf))
+        o = _d2_dense(P[:n_lat], P[n_lat + n_obs:], valid[n_lat + n_obs:][None, :])
+        cols += [o[:, c] for c in range(o.shape[1])]
+    cols = [jnp.where(v_lat, c, jnp.inf) for c in cols]
+    k = min(cfg.sor_k, len(cols))
+    acc = jnp.zeros((n_lat,), jnp.float32)
+    for m in _smallest_of_columns(cols, k):
+        acc = acc + jnp.sqrt(m)
+    return acc / k
 
 
 def _obstacle_near(cfg: PointConfig, P, valid, lat_i, lat_j, slot_points: int):
