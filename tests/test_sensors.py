@@ -456,6 +456,22 @@ def test_structured_sor_equals_brute_force_on_random_worlds():
         assert differ <= 1, (cfg.grid, differ)
 
 
+def test_streamed_k_smallest_equals_k_passes_with_ties():
+    """`_smallest_of_columns` (one insertion pass over columns) gives `_k_smallest`'s k smallest
+    distinct values, ties, inf and rows with fewer than k finite values included."""
+    rng = np.random.default_rng(0)
+    d2 = rng.integers(0, 6, (200, 40)).astype(np.float32)  # many exact ties
+    d2[rng.random(d2.shape) < 0.3] = np.inf
+    d2[:5, 3:] = np.inf  # rows with at most 3 finite values
+    for k in (1, 3, 4):
+        passes = SOR._k_smallest(jnp.asarray(d2), k)
+        streamed = SOR._smallest_of_columns([jnp.asarray(d2[:, c]) for c in range(d2.shape[1])], k)
+        np.testing.assert_array_equal(np.stack(passes), np.stack(streamed))
+        for row in range(0, 200, 37):  # and numpy's k smallest distinct values
+            want = np.unique(d2[row][np.isfinite(d2[row])])[:k]
+            np.testing.assert_array_equal(np.stack(streamed)[:len(want), row], want)
+
+
 def test_sor_skips_only_work_that_cannot_change_it():
     """`mean_knn_structured` skips, per batch, the obstacle queries when no cloud has a valid
     obstacle point and the other slots' points when every bound beats the k-th nearest: the
