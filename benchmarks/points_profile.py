@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/points_profile.py [--n 256] [--reps 3] [--preset paper]
 
-Stage 1 is map points + noise/outliers + crop + statistical outlier removal (`_stage_sor`),
+Stage 1 is map points + noise/outliers + crop + statistical outlier removal (`_stage_sor_batch`,
+a chunk of envs at a time, as the env runs it),
 stage 2 the choice of n_points of the survivors (`_stage_select`: compaction, or the largest
 spacings when more survive). Both run under the same chunked vmap as `local_points`. For
 comparison, in the same run: farthest-point sampling over the same survivors (the paper's
@@ -31,7 +32,7 @@ from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
 from terranav_jax.env.sensors import outliers as SOR  # noqa: E402
 from terranav_jax.env.sensors import points as PT  # noqa: E402
 from terranav_jax.env.sensors import sampling as SMP  # noqa: E402
-from terranav_jax.env.sensors.points import _stage_select, _stage_sor  # noqa: E402
+from terranav_jax.env.sensors.points import _stage_select, _stage_sor_batch  # noqa: E402
 from terranav_jax.env.sensors.synthetic import random_world  # noqa: E402
 
 
@@ -45,7 +46,7 @@ def main(argv=None):
     cfg = PointConfig.paper() if args.preset == "paper" else PointConfig.cpu()
     keys = jax.random.split(jax.random.PRNGKey(0), args.n)
     hf, obs, pos, R = jax.jit(jax.vmap(random_world))(keys)
-    sor = jax.vmap(staged_vmap([(lambda *a: _stage_sor(cfg, *a), cfg.env_chunk)]))
+    sor = jax.vmap(staged_vmap([(lambda *a: _stage_sor_batch(cfg, *a), cfg.env_chunk, True)]))
     select = jax.vmap(staged_vmap([(lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]))
     whole = jax.vmap(lambda *a: local_points(cfg, *a))
     r1 = compare({"map + SOR": sor, "whole local_points": whole}, (hf, obs, pos, R, keys), args.reps)
