@@ -28,12 +28,23 @@ from benchmarks.sensors_bench import KINDS, compare  # noqa: E402
 from terranav_jax import xla_options  # noqa: E402
 from terranav_jax.compilation_cache import enable_compilation_cache  # noqa: E402
 from terranav_jax.env.sensors import PointConfig, local_points  # noqa: E402
-from terranav_jax.env.sensors.batching import staged_vmap  # noqa: E402
+from terranav_jax.env.sensors.batching import chunk_size, staged_vmap  # noqa: E402
 from terranav_jax.env.sensors import outliers as SOR  # noqa: E402
 from terranav_jax.env.sensors import points as PT  # noqa: E402
 from terranav_jax.env.sensors import sampling as SMP  # noqa: E402
 from terranav_jax.env.sensors.points import _stage_select, _stage_sor_batch  # noqa: E402
 from terranav_jax.env.sensors.synthetic import random_world  # noqa: E402
+
+
+def chunk_skips(cfg, hf, obs, pos, R, keys) -> dict:
+    """What each chunk of the map + SOR stage computed (`mean_knn_structured`'s return_skips):
+    {"obstacles": (n_chunks,) bool, "cross": (n_chunks,) bool}, chunked as the env chunks."""
+    P, ok = xla_options.jit(jax.vmap(lambda *a: PT.map_points(cfg, *a)))(hf, obs, pos, R, keys)
+    lat_i, lat_j = jax.vmap(lambda P, R: SOR.lattice_coords(cfg, P, R))(P, R)
+    knn = xla_options.jit(lambda *a: SOR.mean_knn_structured(cfg, *a, cfg.obstacle_points, return_skips=True)[1])
+    c = chunk_size(cfg.env_chunk, P.shape[0])
+    out = [jax.device_get(knn(*(x[i:i + c] for x in (P, ok, lat_i, lat_j)))) for i in range(0, P.shape[0], c)]
+    return {k: np.array([o[k] for o in out]) for k in ("obstacles", "cross")}
 
 
 def main(argv=None):
@@ -67,9 +78,12 @@ def main(argv=None):
                  (hf, obs, pos, R, keys), args.reps)
     C = P.shape[1]
     kept = np.asarray(keep).sum(1)
+    skips = chunk_skips(cfg, hf, obs, pos, R, keys)
     print(f"# point cloud profile, preset {args.preset}: N = {args.n}, n_points = {cfg.n_points}, "
           f"C = {C} candidates; survivors of SOR per env: mean {kept.mean():.0f}, more than n_points in "
-          f"{np.mean(kept > cfg.n_points):.0%} of the envs; obstacle kinds {KINDS}")
+          f"{np.mean(kept > cfg.n_points):.0%} of the envs; obstacle kinds {KINDS}; chunks of {cfg.env_chunk} envs "
+          f"that skipped the solids' queries {1 - skips['obstacles'].mean():.0%}, the other solids' points "
+          f"{1 - skips['cross'].mean():.0%}")
     print("| stage | ms / batch (wall) | ms / batch (CPU) | share of whole (wall) |")
     print("|---|---|---|---|")
     total = r1["whole local_points"]["wall_s"]
