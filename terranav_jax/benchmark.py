@@ -127,10 +127,11 @@ def _devices_for(n: int, devices="auto"):
         return sharding.resolve_devices(n, devices)
 
 
-def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
+def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto", warm_chunks: int = 0) -> dict:
     """Env-steps/s of `steps` VecEnv steps (auto-reset from the pool) in one jitted `lax.scan`
     with the state donated, as the training chunk runs them; compile_s is the first such chunk
-    (compile + run), the timed one is the second."""
+    (compile + run), then `warm_chunks` more run untimed (episodes under way: solids come into
+    the sensors' view), and the next one is timed (`steps_before` steps after reset)."""
     from terranav_jax.env.vec import VecEnv, VecState
     from terranav_jax.train import sharding
 
@@ -158,10 +159,14 @@ def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto") -> dict:
     t0 = time.perf_counter()
     state = jax.block_until_ready(chunk(state, actions))
     compile_s = time.perf_counter() - t0  # compile + one chunk
+    for _ in range(warm_chunks):
+        state = chunk(state, actions)
+    state = jax.block_until_ready(state)
     t0 = time.perf_counter()
     state = jax.block_until_ready(chunk(state, actions))
     wall = time.perf_counter() - t0
     return {"devices": len(devs) if devs else 1, "compile_s": compile_s, "reset_compile_s": reset_s,
+            "steps_before": steps * (1 + warm_chunks),
             "env_steps_per_s": n * steps / wall, "wall_s": wall,
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
@@ -391,6 +396,9 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", default=",".join(MODES))
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--preset", default="paper", help="network preset whose sensors the env renders (paper: 100x100 depth, 1024 points; cpu: 50x50, 64)")
+    ap.add_argument("--warm-chunks", type=int, default=0,
+                    help="env rows: chunks of --steps run untimed after the compile, so the timed steps are "
+                         "mid-episode (solids in the sensors' view) rather than just after reset")
     ap.add_argument("--devices", default="auto", help="'auto' (every device where N divides) or a count")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None, help="also write the markdown tables here")
@@ -427,6 +435,8 @@ def main(argv=None) -> int:
             or args.train_chunks < 1:
         ap.error(f"--modes must be from {MODES}, --train-stages from {sorted(TRAIN_STAGES)}, sizes, "
                  f"steps, iterations and chunks positive (got {bad or args.sizes})")
+    if args.warm_chunks < 0:
+        ap.error(f"--warm-chunks must be >= 0, got {args.warm_chunks}")
     train_file = None
     if args.train_config is not None:
         from terranav_jax.train.config import ConfigError
@@ -452,7 +462,7 @@ def main(argv=None) -> int:
     for mode in modes:
         env = make_bench_env(mode, preset=args.preset, wheel_contact=args.wheel_contact)
         for n in sizes:
-            r = time_mjx(env, n, args.steps, devices=devices)
+            r = time_mjx(env, n, args.steps, devices=devices, warm_chunks=args.warm_chunks)
             r.pop("state")
             out["results"].append({"mode": mode, "n": n, **r})
             print(f"  {mode:8s} N={n:5d} on {r['devices']} device(s)  {r['env_steps_per_s']:9.0f} env-steps/s  "
