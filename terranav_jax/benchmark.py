@@ -73,7 +73,7 @@ def sensor_config(mode: str, preset: str = "paper"):
     return training_sensors(modalities, overrides)
 
 
-def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper", wheel_contact: str = "mjx"):
+def make_bench_env(mode: str, scenario: str = "rugged_obstacle", preset: str = "paper", wheel_contact: str = "mjx2"):
     from terranav_jax.env import EnvConfig, make_env
 
     return make_env(scenario, config=EnvConfig(sensors=sensor_config(mode, preset), auto_reset=False,
@@ -404,7 +404,7 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", default=None, help="also write the markdown tables here")
     ap.add_argument("--plot", default=None)
     ap.add_argument("--no-native", action="store_true")
-    ap.add_argument("--wheel-contact", choices=("mjx", "closest"), default="mjx",
+    ap.add_argument("--wheel-contact", choices=("mjx", "mjx2", "closest"), default="mjx2",
                     help="MJX wheel-terrain collider of the env rows (EnvConfig.wheel_contact)")
     ap.add_argument("--train", action="store_true", help="also time the training loop")
     ap.add_argument("--train-stages", default="pose,full", help=f"from {sorted(TRAIN_STAGES)}")

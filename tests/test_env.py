@@ -85,10 +85,10 @@ def test_half_speed_half_turn_circles_with_radius_one_metre(flat_env, flat_step)
 
 
 # ---------------------------------------------------------------- against native MuJoCo
-@pytest.mark.parametrize("wheel_contact", ["mjx", "closest"])
+@pytest.mark.parametrize("wheel_contact", ["mjx", "mjx2", "closest"])
 def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env, wheel_contact):
-    """MJX (its own sphere-hfield collider, the default, or one closest-point contact per wheel,
-    env/contact.py) against native mj_step (its own multi-contact collider) on 8 rugged worlds,
+    """MJX (its own sphere-hfield collider cut to two contacts a wheel, the default; its own
+    four; or one closest-point contact per wheel, env/contact.py) against native mj_step (its own multi-contact collider) on 8 rugged worlds,
     2 s of (0.8, 0.2) each: float32 against float64 over rough terrain diverge slowly, so the
     bound is on the spread: median gap under 5 cm, none over 16 cm (over 20 worlds: MJX's own
     collider median 3.1 / worst 15.7 cm, the closest-point one 3.8 / 10.3 cm)."""
@@ -113,7 +113,53 @@ def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env, wheel_contact):
         moved.append(np.linalg.norm(d.qpos[:2] - start))
     assert np.median(gaps) < 0.05 and max(gaps) < 0.16, gaps
     assert min(moved) > 0.5, moved
-    assert state.data._impl.contact.dist.shape[0] == (16 if wheel_contact == "mjx" else 4)  # 4 wheels x contacts per wheel
+    per_wheel = {"mjx": 4, "mjx2": 2, "closest": 1}[wheel_contact]
+    assert state.data._impl.contact.dist.shape[0] == 4 * per_wheel
+
+
+def test_mjx2_is_mjx_s_collider_cut_to_two_contacts_a_wheel(rugged_env):
+    """`wheel_contact="mjx2"` gives exactly the first two of MJX's four contacts a wheel (distance,
+    position, frame) in every state; where no wheel has more than two in contact, the physics
+    step (MJX's constraint solve over 32 rows instead of 64) gives the same accelerations; and
+    states with three or four are rare (under 5 % of wheels here, ~1 % in the benchmark's
+    driving, docs/experiments.md)."""
+    from mujoco import mjx
+
+    from terranav_jax.env import contact
+
+    env = make_env("rugged_obstacle", config=dataclasses.replace(rugged_env.config, wheel_contact="mjx"))
+    env2 = make_env("rugged_obstacle", config=dataclasses.replace(rugged_env.config, wheel_contact="mjx2"))
+    step = jax.jit(env.transition)
+    forward = {kind: jax.jit(lambda m, d: mjx.forward(m, d)) for kind in ("mjx", "mjx2")}
+
+    def run(kind, m, d):
+        with contact.wheel_contact(kind):  # the collider is read while tracing (the first call)
+            return forward[kind](m, d)
+
+    checked_step, wheels, crowded = 0, 0, 0
+    for seed in range(8):
+        key = jax.random.PRNGKey(100 + seed)
+        state = env.reset(key)
+        for t in range(4):
+            state = step(state, jnp.asarray([0.8, 0.4 * (t % 3 - 1)], jnp.float32))
+        world = state.info["world"]
+        model = env.mjx_model.replace(hfield_data=(world.hf.z / world.hf.z_max).ravel())
+        data2 = env2.reset(key).data.replace(qpos=state.data.qpos, qvel=state.data.qvel, ctrl=state.data.ctrl,
+                                             act=state.data.act, qacc_warmstart=state.data.qacc_warmstart)
+        d4, d2 = run("mjx", model, state.data), run("mjx2", model, data2)
+        c4, c2 = d4._impl.contact, d2._impl.contact
+        chex.assert_shape(c2.dist, (8,))
+        chex.assert_trees_all_close((c2.dist.reshape(4, 2), c2.pos.reshape(4, 2, 3), c2.frame.reshape(4, 2, 3, 3)),
+                                    (c4.dist.reshape(4, 4)[:, :2], c4.pos.reshape(4, 4, 3)[:, :2],
+                                     c4.frame.reshape(4, 4, 3, 3)[:, :2]), atol=1e-6)
+        active = np.asarray(c4.dist.reshape(4, 4) < 0).sum(1)
+        wheels += 4
+        crowded += int((active > 2).sum())
+        if (active <= 2).all() and active.sum() > 0:  # on the ground, no wheel with three or four
+            chex.assert_trees_all_close(d2.qacc, d4.qacc, atol=1e-4, rtol=1e-4)
+            checked_step += 1
+    assert checked_step >= 4, checked_step
+    assert crowded <= 0.05 * wheels + 1, (crowded, wheels)
 
 
 def test_to_mujoco_writes_terrain_and_obstacles(rugged_env):

@@ -1,30 +1,31 @@
-"""Sphere-on-height-field contact for MJX: one exact closest-point contact per wheel.
+"""The wheels' sphere-on-height-field contacts in MJX: three colliders (`EnvConfig.wheel_contact`).
 
-MJX's own sphere-hfield collider (`mjx._src.collision_convex.hfield_sphere`) runs a convex
-collision of the sphere against every prism of a 2 x 2-cell patch (8 prisms) and keeps 4
-contacts per pair. MJX keeps every possible contact in the constraint problem, so our four
-wheels cost 16 contacts = 64 pyramidal constraint rows every physics step, and the prism tests
-are the largest single cost of a step on CPU (measured: `python -m terranav_jax.benchmark
---sizes 256 --modes physics`, README).
+MJX's own sphere-hfield collider (`mjx._src.collision_convex.hfield_sphere`, "mjx") runs a
+convex collision of the sphere against every prism of a 2 x 2-cell patch (8 prisms), takes the
+candidates within 1 mm of the deepest and keeps a manifold of 4 of them per pair. MJX keeps
+every contact slot in the constraint problem, touching or not, so our four wheels cost 16
+contacts = 64 pyramidal constraint rows every physics step.
 
-A sphere against a triangle surface has one nearest point, and where the sphere touches the
-surface that point is its contact: we compute it exactly over the same 8 triangles (the
-surface MuJoCo builds from the height field: cell (r, c) split along the diagonal from vertex
-(r, c) to (r + 1, c + 1)) and emit ONE contact per wheel, with MuJoCo's conventions: `dist`
-< 0 when penetrating, the normal from the height field to the sphere, `pos` midway between
-the two surfaces. Where a sphere touches two faces at once (a crease), the second face is
-picked up at the next physics step instead of in the same one. Native MuJoCo (the oracle)
-keeps its own multi-contact collider; the tests compare the two on rough terrain.
+"mjx2" (the default) is that collider cut to the manifold's first two points: the first
+candidate and the one farthest from it. While driving, a wheel has at most two contacts in
+~99 % of physics steps (docs/experiments.md, 2026-12-25); there the two are exactly MJX's
+(the other two of its four are repeats, which MJX gives a positive distance and so an empty
+constraint row), and the step gives the same accelerations (test). Where three or four touch,
+it keeps the first and the farthest. Half the rows make a physics step ~1.2x faster.
 
-It is an option, not the default (`EnvConfig.wheel_contact`: "mjx", MJX's own collider, or
-"closest", this one): it makes a physics step ~1.7x faster and passes the same oracle test, but
-stage 3 of the curriculum learnt much worse on it (validation 0.67 against 0.87 for the same
-keys, overturns 27 % of test episodes; docs/experiments.md, 2026-12-16), and why is not known.
+"closest" is one exact closest-point contact per wheel over the same 8 triangles (the surface
+MuJoCo builds from the height field: cell (r, c) split along the diagonal from vertex (r, c) to
+(r + 1, c + 1)), with MuJoCo's conventions: `dist` < 0 when penetrating, the normal from the
+height field to the sphere, `pos` midway between the two surfaces. It skips the prism tests
+(~1.5x faster than "mjx") and passes the same oracle test, but stage 3 of the curriculum learnt
+much worse on it (validation 0.67 against 0.87 for the same keys, overturns 27 % of test
+episodes; docs/experiments.md, 2026-12-16), and the shipped policy overturns 3x as often on it:
+its contacts are not MJX's (nor native MuJoCo's, which also collides prisms).
 
 MJX reads its collision table (a process-wide registry) when it sizes a Data's contacts
 (`put_data`) and when it traces a step, so `wheel_contact(kind)` sets the (HFIELD, SPHERE)
-entry only while such a block runs; `UGVEnv` wraps both, so envs with either choice can live in
-one process.
+entry only while such a block runs; `UGVEnv` wraps both, so envs with any of the choices can
+live in one process.
 """
 
 from __future__ import annotations
@@ -34,11 +35,11 @@ import contextlib
 import jax
 import jax.numpy as jnp
 from mujoco.mjx._src import collision_driver, math
-from mujoco.mjx._src.collision_convex import collider
+from mujoco.mjx._src.collision_convex import _hfield_collision, _manifold_points, _sphere_convex, collider
 from mujoco.mjx._src.types import GeomType
 
 NCON = 1  # contacts per sphere-hfield pair
-KINDS = ("mjx", "closest")
+KINDS = ("mjx", "mjx2", "closest")
 _PAIR = (GeomType.HFIELD, GeomType.SPHERE)
 _MJX_OWN = collision_driver._COLLISION_FUNC[_PAIR]  # MJX's own, as imported
 
@@ -114,17 +115,33 @@ def hfield_sphere_closest(h, s, subgrid_size):
     return dist, pos, jax.vmap(math.make_frame)(normal @ h.mat.T)
 
 
+@collider(ncon=2)
+def hfield_sphere_mjx2(h, s, subgrid_size):
+    """MJX's `hfield_sphere` with its manifold cut to the first two points (module docstring):
+    the same prism collisions, candidates and selection, in MJX's order."""
+    dist, pos, n = _hfield_collision(_sphere_convex, h, s, jnp.max(s.size), subgrid_size)
+    mask = dist < jnp.minimum(0, dist.min() + 1e-3)
+    idx = _manifold_points(pos, mask, jnp.mean(n, axis=0))[:2]
+    dist, pos, n = dist[idx], pos[idx], n[idx]
+    dist = jnp.where(jnp.stack([True, idx[1] != idx[0]]), dist, 1.0)  # MJX's rule for a repeated point
+    pos = jax.vmap(lambda p: h.mat @ p + h.pos)(pos)
+    return dist, pos, jax.vmap(lambda v: math.make_frame(h.mat @ v))(n)
+
+
+_COLLIDERS = {"mjx": _MJX_OWN, "mjx2": hfield_sphere_mjx2, "closest": hfield_sphere_closest}
+
+
 @contextlib.contextmanager
 def wheel_contact(kind: str):
-    """MJX's sphere-hfield collider is `kind` ("mjx": its own; "closest": ours) inside the block."""
+    """MJX's sphere-hfield collider is `kind` (one of KINDS) inside the block."""
     if kind not in KINDS:
         raise ValueError(f"wheel_contact must be one of {KINDS}, got {kind!r}")
     old = collision_driver._COLLISION_FUNC[_PAIR]
-    collision_driver._COLLISION_FUNC[_PAIR] = hfield_sphere_closest if kind == "closest" else _MJX_OWN
+    collision_driver._COLLISION_FUNC[_PAIR] = _COLLIDERS[kind]
     try:
         yield
     finally:
         collision_driver._COLLISION_FUNC[_PAIR] = old
 
 
-__all__ = ["KINDS", "NCON", "hfield_sphere_closest", "wheel_contact"]
+__all__ = ["KINDS", "NCON", "hfield_sphere_closest", "hfield_sphere_mjx2", "wheel_contact"]

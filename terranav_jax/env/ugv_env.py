@@ -72,9 +72,11 @@ class EnvConfig:
     # raw d). A policy then steers by the bearing alone while the goal is beyond the range, as it
     # learnt to in training, however far the goal is (rewards and metrics use the true distance).
     goal_range: float = 0.0
-    # Wheel-terrain contact in MJX: "mjx" (MJX's own collider, 4 contacts per wheel) or "closest"
-    # (one exact closest-point contact per wheel, env/contact.py: faster; stage 3 learnt worse)
-    wheel_contact: str = "mjx"
+    # Wheel-terrain contact in MJX (env/contact.py): "mjx2" (MJX's own collider cut to the first
+    # two of its four contacts per wheel: its contacts whenever no more than two touch, ~99 % of
+    # wheel-steps; the constraint solve over half the rows), "mjx" (MJX's own, 4 per wheel) or
+    # "closest" (one exact closest-point contact per wheel: faster still; stage 3 learnt worse)
+    wheel_contact: str = "mjx2"
     # A terranav_jax.env.sensors.SensorConfig (e.g. SensorConfig.make(("depth", "points"))),
     # or None for pose only: only the enabled modalities are computed and observed (and d_obs, by
     # the collision camera, whatever the modalities: sensors/collision.py).

@@ -50,7 +50,7 @@ class TaskConfig:
     r_overturn: float = 0.0  # terminal overturn penalty (0 = the paper's reward; RewardConfig)
     r_pit: float = 0.0  # scale of the shaping away from pits (0 = the paper's reward; RewardConfig)
     pit_far: float = 3.0  # the pit shaping acts within this distance (m) of a pit's rim
-    wheel_contact: str = "mjx"  # MJX wheel-terrain collider: "mjx" or "closest" (EnvConfig)
+    wheel_contact: str = "mjx2"  # MJX wheel-terrain collider: "mjx2", "mjx" or "closest" (EnvConfig)
     lattice_reading: str = "fastest_first"  # or "simultaneous", Algorithm 1 as written (actions.py)
     goal_range: float = 0.0  # the pose observation's goal distance reads at most this (m); 0 = unlimited
     control_dt: float = 0.1  # seconds an action is held (a multiple of the physics timestep, 0.02 s)
@@ -66,7 +66,7 @@ class TaskConfig:
             raise ConfigError(f"{p}.r_pit: a scale, must be >= 0, got {self.r_pit}")
         if not 0.0 < self.pit_far <= 10.0:
             raise ConfigError(f"{p}.pit_far: metres in (0, 10], got {self.pit_far}")
-        _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "closest"))
+        _one_of(f"{p}.wheel_contact", self.wheel_contact, ("mjx", "mjx2", "closest"))
         steps = self.control_dt / 0.02
         if not (0.02 - 1e-9 <= self.control_dt <= 1.0 and abs(steps - round(steps)) < 1e-6):
             raise ConfigError(f"{p}.control_dt: seconds in [0.02, 1], a multiple of the physics timestep 0.02, "
