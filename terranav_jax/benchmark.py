@@ -2,7 +2,7 @@
 and the training loop's own throughput.
 
     python -m terranav_jax.benchmark [--json out.json] [--markdown out.md] [--plot bench.png]
-        [--sizes 1,16,64,256,1024] [--modes physics,depth,points,full] [--steps 20]
+        [--sizes 1,16,64,256,1024] [--modes physics,depth,points,full] [--steps 20] [--rounds 3]
         [--devices auto] [--train] [--train-stages pose,full] [--train-envs 32] [--train-config FILE]
         [--train-iterations 20] [--train-chunks 2]
 
@@ -16,6 +16,10 @@ row, even `physics`, also casts the collision camera's band for d_obs (the termi
 reward input of every stage), which native does not; so beside native the `physics` mode
 also times MJX's physics alone (`physics alone`: the control period's substeps with the
 drive loop, nothing else; like native, timed over at least 1 s), the like-for-like ratio.
+
+This machine's speed can drift by 1.5x within minutes, so every row is timed `--rounds` times
+(default 3) and reports the median: an env row times that many consecutive chunks; physics
+alone and native alternate, round by round, and the ratio is the median of the rounds' ratios.
 
 Training (`--train`): the jitted `chunk` of `make_train` for the shipped pose stage
 (configs/stage1_pose.yaml) and the full pose + image + point stage (configs/stage4_full.yaml,
@@ -127,11 +131,12 @@ def _devices_for(n: int, devices="auto"):
         return sharding.resolve_devices(n, devices)
 
 
-def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto", warm_chunks: int = 0) -> dict:
+def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto", warm_chunks: int = 0, rounds: int = 1) -> dict:
     """Env-steps/s of `steps` VecEnv steps (auto-reset from the pool) in one jitted `lax.scan`
     with the state donated, as the training chunk runs them; compile_s is the first such chunk
     (compile + run), then `warm_chunks` more run untimed (episodes under way: solids come into
-    the sensors' view), and the next one is timed (`steps_before` steps after reset)."""
+    the sensors' view), and the next `rounds` chunks are timed one by one (the first starts
+    `steps_before` steps after reset): env_steps_per_s is their median, `rates` each one's."""
     from terranav_jax.env.vec import VecEnv, VecState
     from terranav_jax.train import sharding
 
@@ -162,22 +167,25 @@ def time_mjx(env, n: int, steps: int, seed: int = 0, devices="auto", warm_chunks
     for _ in range(warm_chunks):
         state = chunk(state, actions)
     state = jax.block_until_ready(state)
-    t0 = time.perf_counter()
-    state = jax.block_until_ready(chunk(state, actions))
-    wall = time.perf_counter() - t0
+    walls = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(chunk(state, actions))
+        walls.append(time.perf_counter() - t0)
+    rates = [n * steps / w for w in walls]
     return {"devices": len(devs) if devs else 1, "compile_s": compile_s, "reset_compile_s": reset_s,
             "steps_before": steps * (1 + warm_chunks),
-            "env_steps_per_s": n * steps / wall, "wall_s": wall,
+            "env_steps_per_s": float(np.median(rates)), "rates": rates, "wall_s": sum(walls),
             "peak_rss_mib": peak_rss_mib(), "device_peak_mib": device_peak_mib(), "state": state}
 
 
-def time_physics_alone(env, n: int, steps: int, seed: int = 0, min_s: float = 1.0) -> dict:
-    """Env-steps/s of MJX's physics alone, the work that the native row times: each control
-    period's substeps (the drive loop's wheel targets and `mjx.step`) on the same N worlds as
-    `time_mjx`'s (its reset key), random lattice actions, no sensing (so no d_obs camera band),
-    reward, termination or reset, on one device. The env rows add those to this. Timed as the
-    native row is: the run of `steps` control steps from the same start, repeated until at least
-    `min_s` seconds have been timed, at the mean rate."""
+def physics_alone_timer(env, n: int, steps: int, seed: int = 0):
+    """MJX's physics alone, the work that the native row times: each control period's substeps
+    (the drive loop's wheel targets and `mjx.step`) on the same N worlds as `time_mjx`'s (its
+    reset key), random lattice actions, no sensing (so no d_obs camera band), reward, termination
+    or reset, on one device. The env rows add those to this. Returns (compile_s, timed): `timed(
+    min_s)` runs the `steps` control steps from the same start until at least `min_s` seconds
+    have been timed and returns (env-steps/s at the mean rate, seconds timed, runs)."""
     from terranav_jax.env.vec import VecEnv
 
     states = jax.block_until_ready(jax.jit(VecEnv(env, n).reset)(jax.random.PRNGKey(seed))).env
@@ -193,21 +201,25 @@ def time_physics_alone(env, n: int, steps: int, seed: int = 0, min_s: float = 1.
     t0 = time.perf_counter()
     jax.block_until_ready(run(*start))
     compile_s = time.perf_counter() - t0  # compile + one run
-    repeats, wall = 0, 0.0
-    while wall < min_s:
-        t0 = time.perf_counter()
-        data, _ = jax.block_until_ready(run(*start))
-        wall += time.perf_counter() - t0
-        repeats += 1
-    assert bool(jnp.all(jnp.isfinite(data.qpos)))
-    return {"mode": "physics alone", "n": n, "devices": 1, "compile_s": compile_s,
-            "env_steps_per_s": repeats * n * steps / wall, "wall_s": wall, "repeats": repeats}
+
+    def timed(min_s: float = 1.0):
+        repeats, wall = 0, 0.0
+        while wall < min_s:
+            t0 = time.perf_counter()
+            data, _ = jax.block_until_ready(run(*start))
+            wall += time.perf_counter() - t0
+            repeats += 1
+        assert bool(jnp.all(jnp.isfinite(data.qpos)))
+        return repeats * n * steps / wall, wall, repeats
+
+    return compile_s, timed
 
 
-def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = None, min_s: float = 1.0) -> dict:
+def native_timer(env, n: int, steps: int, seed: int = 0, threads: int | None = None):
     """Native MuJoCo C on the same worlds, all cores, open-loop constant wheel targets, with the
-    same model (solver settings included). The rollout of `steps` control steps is repeated until
-    at least `min_s` seconds have been timed (a short timing is dominated by thread start-up)."""
+    same model (solver settings included). Returns (threads, timed): `timed(min_s)` repeats the
+    rollout of `steps` control steps until at least `min_s` seconds have been timed (a short
+    timing is dominated by thread start-up) and returns (env-steps/s, seconds timed, runs)."""
     import mujoco
     from mujoco import rollout
 
@@ -230,15 +242,44 @@ def time_native(env, n: int, steps: int, seed: int = 0, threads: int | None = No
     control = np.full((n, nstep, models[0].nu), wheel)
     datas = [mujoco.MjData(models[0]) for _ in range(threads)]
     rollout.rollout(models, datas, init[:, :], control[:, :2])  # warm the thread pool
-    repeats, wall = 0, 0.0
-    while wall < min_s:
-        t0 = time.perf_counter()
-        state, _ = rollout.rollout(models, datas, init, control)
-        wall += time.perf_counter() - t0
-        repeats += 1
-    assert np.isfinite(state).all()
-    return {"env_steps_per_s": repeats * n * steps / wall, "physics_steps_per_s": repeats * n * nstep / wall,
-            "threads": threads, "wall_s": wall, "repeats": repeats}
+
+    def timed(min_s: float = 1.0):
+        repeats, wall = 0, 0.0
+        while wall < min_s:
+            t0 = time.perf_counter()
+            state, _ = rollout.rollout(models, datas, init, control)
+            wall += time.perf_counter() - t0
+            repeats += 1
+        assert np.isfinite(state).all()
+        return repeats * n * steps / wall, wall, repeats
+
+    return threads, timed
+
+
+def time_physics_and_native(env, n: int, steps: int, rounds: int = 3, seed: int = 0, min_s: float = 1.0,
+                            threads: int | None = None) -> tuple[dict, dict]:
+    """(physics alone row, native row), timed in `rounds` alternating pairs (MJX then native,
+    each for at least `min_s` s), so that both see the same spells of a machine whose speed
+    drifts: each row's env_steps_per_s is the median of its rounds, `ratio` the median of the
+    rounds' MJX / native ratios (`ratios`)."""
+    compile_s, alone = physics_alone_timer(env, n, steps, seed)
+    threads, native = native_timer(env, n, steps, seed, threads)
+    mjx_rates, native_rates, mjx_wall, native_wall = [], [], 0.0, 0.0
+    for _ in range(rounds):
+        rate, wall, _ = alone(min_s)
+        mjx_rates.append(rate)
+        mjx_wall += wall
+        rate, wall, _ = native(min_s)
+        native_rates.append(rate)
+        native_wall += wall
+    ratios = [a / b for a, b in zip(mjx_rates, native_rates)]
+    alone_row = {"mode": "physics alone", "n": n, "devices": 1, "compile_s": compile_s,
+                 "env_steps_per_s": float(np.median(mjx_rates)), "rates": mjx_rates, "wall_s": mjx_wall,
+                 "ratio": float(np.median(ratios)), "ratios": ratios}
+    native_row = {"n": n, "env_steps_per_s": float(np.median(native_rates)), "rates": native_rates,
+                  "physics_steps_per_s": float(np.median(native_rates)) * env.config.substeps,
+                  "threads": threads, "wall_s": native_wall}
+    return alone_row, native_row
 
 
 def train_stage_config(kind: str, num_envs: int, iterations: int, chunks: int = 2, buffer_size: int | None = None):
@@ -333,7 +374,7 @@ def markdown(out: dict) -> str:
                          f"| {_f(r['compile_s'], '.1f')} | {_f(r['peak_rss_mib'])} | {_f(r['device_peak_mib'])} "
                          f"| {_f(ratio, '.2f')} |")
         for r in out.get("physics_alone", []):
-            ratio = r["env_steps_per_s"] / native[r["n"]]["env_steps_per_s"] if r["n"] in native else None
+            ratio = r.get("ratio")  # the median of alternating rounds' ratios
             lines.append(f"| physics alone (MJX step, no d_obs) | {r['n']} | {r['devices']} | {_f(r['env_steps_per_s'])} "
                          f"| {_f(r['compile_s'], '.1f')} | - | - | {_f(ratio, '.2f')} |")
         for n, r in sorted(native.items()):
@@ -399,6 +440,9 @@ def main(argv=None) -> int:
     ap.add_argument("--warm-chunks", type=int, default=0,
                     help="env rows: chunks of --steps run untimed after the compile, so the timed steps are "
                          "mid-episode (solids in the sensors' view) rather than just after reset")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="timings per row: env rows time this many chunks, physics alone and native "
+                         "alternate this many times; each row reports the median")
     ap.add_argument("--devices", default="auto", help="'auto' (every device where N divides) or a count")
     ap.add_argument("--json", default=None)
     ap.add_argument("--markdown", default=None, help="also write the markdown tables here")
@@ -437,6 +481,8 @@ def main(argv=None) -> int:
                  f"steps, iterations and chunks positive (got {bad or args.sizes})")
     if args.warm_chunks < 0:
         ap.error(f"--warm-chunks must be >= 0, got {args.warm_chunks}")
+    if args.rounds < 1:
+        ap.error(f"--rounds must be >= 1, got {args.rounds}")
     train_file = None
     if args.train_config is not None:
         from terranav_jax.train.config import ConfigError
@@ -456,23 +502,24 @@ def main(argv=None) -> int:
     device = jax.devices()[0]
     out = {"host": platform.node(), "device": device.device_kind, "platform": device.platform,
            "device_count": len(jax.devices()), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-           "steps": args.steps, "wheel_contact": args.wheel_contact, "results": [], "physics_alone": [], "native": [], "training": []}
+           "steps": args.steps, "rounds": args.rounds, "wheel_contact": args.wheel_contact, "results": [], "physics_alone": [], "native": [], "training": []}
     print(markdown(out).splitlines()[0], flush=True)
     native = {}
     for mode in modes:
         env = make_bench_env(mode, preset=args.preset, wheel_contact=args.wheel_contact)
         for n in sizes:
-            r = time_mjx(env, n, args.steps, devices=devices, warm_chunks=args.warm_chunks)
+            r = time_mjx(env, n, args.steps, devices=devices, warm_chunks=args.warm_chunks, rounds=args.rounds)
             r.pop("state")
             out["results"].append({"mode": mode, "n": n, **r})
             print(f"  {mode:8s} N={n:5d} on {r['devices']} device(s)  {r['env_steps_per_s']:9.0f} env-steps/s  "
                   f"compile {r['compile_s']:6.1f}s  peak RSS {r['peak_rss_mib']:.0f} MiB", flush=True)
             if mode == "physics" and not args.no_native:  # like for like: physics against physics
-                alone = time_physics_alone(env, n, args.steps)
+                alone, native[n] = time_physics_and_native(env, n, args.steps, args.rounds)
                 out["physics_alone"].append(alone)
                 print(f"  physics alone N={n:5d} on 1 device(s)  {alone['env_steps_per_s']:9.0f} env-steps/s  "
-                      f"compile {alone['compile_s']:6.1f}s", flush=True)
-                native[n] = {"n": n, **time_native(env, n, args.steps)}
+                      f"compile {alone['compile_s']:6.1f}s  native {native[n]['env_steps_per_s']:.0f}  "
+                      f"x native {alone['ratio']:.2f} (rounds {', '.join(f'{x:.2f}' for x in alone['ratios'])})",
+                      flush=True)
     out["native"] = list(native.values())
     if args.train:
         for kind in stages:

@@ -22,7 +22,7 @@ def ran(tmp_path_factory):
     js, md, cfg = d / "bench.json", d / "bench.md", d / "tiny.yaml"
     cfg.write_text(yaml.safe_dump(tiny_data(d)))  # the suite's tiny stage: its chunk is compiled once
     # N = 4 and rugged_obstacle without sensors: the same VecEnv programs as tests/test_env.py
-    rc = bench.main(["--sizes", "4", "--modes", "physics", "--steps", "2", "--warm-chunks", "1",
+    rc = bench.main(["--sizes", "4", "--modes", "physics", "--steps", "2", "--warm-chunks", "1", "--rounds", "2",
                      "--train", "--train-config", str(cfg),
                      "--train-chunks", "1", "--json", str(js), "--markdown", str(md)])
     assert rc == 0
@@ -41,12 +41,18 @@ def test_env_stepping_rows(ran):
     assert (r["mode"], r["n"], r["devices"]) == ("physics", 4, 1)
     assert positive(r["env_steps_per_s"], r["compile_s"], r["reset_compile_s"], r["wall_s"], r["peak_rss_mib"])
     assert "state" not in r
-    assert r["steps_before"] == 4  # the compile chunk and one warm-up chunk of 2 steps before the timed one
+    assert r["steps_before"] == 4  # the compile chunk and one warm-up chunk of 2 steps before the timed ones
+    assert len(r["rates"]) == 2 and r["env_steps_per_s"] == pytest.approx(np.median(r["rates"]))
     (nat,) = out["native"]
     assert nat["n"] == 4 and positive(nat["env_steps_per_s"], nat["physics_steps_per_s"], nat["threads"])
     (alone,) = out["physics_alone"]  # MJX's physics alone, the native row's counterpart
     assert (alone["mode"], alone["n"], alone["devices"]) == ("physics alone", 4, 1)
     assert positive(alone["env_steps_per_s"], alone["compile_s"], alone["wall_s"])
+    # two alternating rounds, each timed over at least 1 s; the ratio is the median of theirs
+    assert len(alone["ratios"]) == len(alone["rates"]) == len(nat["rates"]) == 2
+    assert alone["wall_s"] >= 2.0 and nat["wall_s"] >= 2.0
+    np.testing.assert_allclose(alone["ratios"], np.array(alone["rates"]) / np.array(nat["rates"]))
+    assert alone["ratio"] == pytest.approx(np.median(alone["ratios"]))
 
 
 def test_training_rows(ran):
@@ -76,7 +82,7 @@ def test_markdown_tables(ran):
 def test_bad_arguments_are_refused():
     for argv in (["--modes", "sonar"], ["--sizes", "two"], ["--devices", "0"], ["--devices", "64"],
                  ["--train-stages", "legs"], ["--train-config", "no/such/config.yaml"],
-                 ["--warm-chunks", "-1"]):
+                 ["--warm-chunks", "-1"], ["--rounds", "0"]):
         with pytest.raises(SystemExit) as e:
             bench.main(argv)
         assert e.value.code == 2, argv
