@@ -42,6 +42,8 @@ name: curriculum
 seed: 0
 net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topology as Table I)
 defaults:
+  task:
+    wheel_contact: mjx          # MJX's own 4 contacts a wheel, as this curriculum ran (mjx2 is today's default)
   collection:
     num_envs: 128
     chunk_iterations: 50        # iterations per jitted call (logs, checkpoints, evaluations between)

@@ -66,6 +66,7 @@ net_preset: cpu                 # terranav_jax.nets PRESETS['cpu'] (same topolog
 defaults:
   task:
     control_dt: 0.3             # seconds an action is held (see the header)
+    wheel_contact: mjx          # MJX's own 4 contacts a wheel, as this curriculum ran (mjx2 is today's default)
   collection:
     num_envs: 128
     chunk_iterations: 50        # iterations per jitted call (logs, checkpoints, evaluations between)

@@ -11,6 +11,8 @@
 seed: 0
 net_preset: cpu
 defaults:
+  task:
+    wheel_contact: mjx          # MJX's own 4 contacts a wheel, as the archived rows ran (mjx2 is today's default)
   transfer:
     load: {pose: runs/curriculum-latest/stage1_pose}   # point elsewhere: load.pose=runs/<run>/stage1_pose
     freeze: [pose]
