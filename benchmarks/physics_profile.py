@@ -1,7 +1,8 @@
-"""Where one MJX physics step goes, by part: N envs on rugged_obstacle (no sensors), MJX's own
-wheel collider; `iterations` overrides the Newton solver's maximum iterations (a what-if).
+"""Where one MJX physics step goes, by part: N envs on rugged_obstacle (no sensors), a wheel
+collider (`EnvConfig.wheel_contact`, the env's default mjx2); `iterations` overrides the Newton
+solver's maximum iterations (a what-if).
 
-    python benchmarks/physics_profile.py [N=256] [iterations=4]
+    python benchmarks/physics_profile.py [N=256] [iterations=4] [mjx2|mjx|closest]
 
 Each part is timed as a jitted `lax.scan` of 50 calls on a batch 20 physics steps after reset
 (wheels driving, contacts active), best of three runs after the compile, in ms per physics step
@@ -19,7 +20,7 @@ from mujoco import mjx
 from mujoco.mjx._src import collision_driver, smooth
 from mujoco.mjx._src import forward as F
 
-from terranav_jax.env import EnvConfig, make_env
+from terranav_jax.env import EnvConfig, contact, make_env
 from terranav_jax.env.vec import VecEnv
 from terranav_jax import xla_options
 
@@ -43,8 +44,8 @@ PARTS = {
 }
 
 
-def main(n: int = 256, iterations: int = 4) -> None:
-    env = make_env("rugged_obstacle", config=EnvConfig(sensors=None, auto_reset=False))
+def main(n: int = 256, iterations: int = 4, wheel_contact: str = EnvConfig.wheel_contact) -> None:
+    env = make_env("rugged_obstacle", config=EnvConfig(sensors=None, auto_reset=False, wheel_contact=wheel_contact))
     state = jax.jit(VecEnv(env, n).reset)(jax.random.PRNGKey(0)).env
     hdata = jax.vmap(lambda w: (w.hf.z / w.hf.z_max).ravel())(state.info["world"])
     model = env.mjx_model.replace(opt=env.mjx_model.opt.replace(iterations=iterations))
@@ -54,11 +55,13 @@ def main(n: int = 256, iterations: int = 4) -> None:
         return xla_options.jit(lambda data: jax.lax.scan(lambda d, _: (step(d, hdata), None), data, None, length=length)[0])
 
     data = jax.vmap(lambda d: d.replace(ctrl=jnp.full_like(d.ctrl, 5.0)))(state.data)
-    data = jax.block_until_ready(scan(mjx.step, 20)(data))
-    print(f"N = {n}, solver iterations {iterations}: ms per physics step of the batch")
+    with contact.wheel_contact(wheel_contact):  # MJX reads its collider while tracing
+        data = jax.block_until_ready(scan(mjx.step, 20)(data))
+    print(f"N = {n}, solver iterations {iterations}, wheel_contact {wheel_contact}: ms per physics step of the batch")
     for name, fn in PARTS.items():
         run = scan(fn, STEPS)
-        jax.block_until_ready(run(data))
+        with contact.wheel_contact(wheel_contact):
+            jax.block_until_ready(run(data))
         best = float("inf")
         for _ in range(3):
             t0 = time.perf_counter()
@@ -68,4 +71,4 @@ def main(n: int = 256, iterations: int = 4) -> None:
 
 
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:3]))
+    main(*(int(a) for a in sys.argv[1:3]), *sys.argv[3:4])

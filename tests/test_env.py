@@ -402,7 +402,8 @@ def test_scenes_without_relief_render_by_the_plane_with_the_same_observations(mo
                 np.stack([np.asarray(f["d_obs"]) for f in frames]))
 
     (a, d_a), (b, d_b) = sense(plane_env), sense(field_env)
-    np.testing.assert_allclose(a[-1], np.asarray(states[-1].obs["depth"][:, -1], np.float32), atol=1e-4)  # observed
+    # observed: the same rays from the same state in two compiled programs (float32 rounding)
+    np.testing.assert_allclose(a[-1], np.asarray(states[-1].obs["depth"][:, -1], np.float32), atol=1e-4, rtol=1e-4)
     np.testing.assert_allclose(d_a[-1], np.asarray(states[-1].metrics["d_obs"]), atol=1e-4)
     assert (np.abs(a - b) <= 2e-2).mean() >= 0.999  # float16 frames; grazing pixels at max range aside
     np.testing.assert_allclose(d_a, d_b, atol=2e-3)
