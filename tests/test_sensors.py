@@ -508,6 +508,38 @@ def test_sor_skips_only_work_that_cannot_change_it():
             np.testing.assert_array_equal(np.asarray(md), np.asarray(full), err_msg=name)
 
 
+def test_points_chunked_in_solid_rank_order_equal_the_batch_order(monkeypatch):
+    """Under vmap the point cloud chunks its envs sorted by `solid_rank`, so that envs with
+    solids in the crop box share chunks and the others' chunks skip the obstacle queries
+    together: the same points and masks, in the batch's order, as chunking the envs as they
+    come. The rank finds every env with a valid obstacle point, and the batch is laid out so
+    that sorting moves envs across chunks (one such env in each chunk of 4 as they come)."""
+    cfg = PointConfig(n_outliers=16, env_chunk=4, select_chunk=4)
+    n_lat, n_obs = cfg.grid**2, 3 * cfg.obstacle_points
+    hf, obs, pos, R = _worlds(range(40, 52), tilt=10.0)  # solids placed ahead of every vehicle
+    keys = jax.random.split(jax.random.PRNGKey(7), 12)
+    in_view = np.arange(12) % 4 == 0  # one env in each chunk of 4 keeps its solids, 60 m away elsewhere
+    obs = dataclasses.replace(obs, pos=obs.pos + jnp.asarray(np.where(in_view, 0.0, 60.0))[:, None, None] * jnp.array([1.0, 0.0, 0.0]))
+    batch = (hf, obs, pos, R, keys)
+    _, ok = jax.jit(jax.vmap(lambda *a: PT.map_points(cfg, *a)))(*batch)
+    has = np.asarray(ok[:, n_lat:n_lat + n_obs]).any(1)
+    np.testing.assert_array_equal(has, in_view)
+    rank = np.asarray(jax.vmap(lambda *a: PT.solid_rank(cfg, *a))(*batch))
+    np.testing.assert_array_equal(rank > 0, has)
+    assert not np.array_equal(np.argsort(rank, stable=True), np.arange(12))  # sorting moves envs
+
+    def points(*a):
+        PT._FNS.pop(cfg, None)  # the next trace builds the staged function afresh
+        return jax.device_get(jax.jit(jax.vmap(lambda *b: PT.local_points(cfg, *b)))(*a))
+
+    ranked = points(*batch)
+    monkeypatch.setattr(PT, "solid_rank", lambda cfg, *a: jnp.zeros((), jnp.int32))  # the batch's order
+    as_they_come = points(*batch)
+    PT._FNS.pop(cfg, None)
+    for x, y in zip(ranked, as_they_come):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_sor_removes_injected_outliers():
     cfg = PointConfig()
     g = (np.arange(14) + 0.5) / 14 * 5 - 2.5
@@ -690,6 +722,29 @@ def test_worlds_without_solids_sense_the_same_without_the_slots():
     assert (depth[1] < 5.0).mean() > 0.2  # the images see the ground
     assert not has_solids(load_scenario("rugged_open")) and has_solids(load_scenario("rugged_obstacle"))
     assert not make_env("rugged_open").solids and make_env("rugged_obstacle").solids
+
+
+def test_sensing_the_scenarios_solid_slots_reads_as_all_slots():
+    """An env senses only the obstacle slots its scenario can fill (`make_sense_fn(cfg, slots)`,
+    each camera's slot kinds cut to match): on worlds whose solids stand in those slots it reads
+    as sensing every slot (to float rounding, as above: a separately compiled program)."""
+    from terranav_jax.env.sensors import make_sense_fn
+    from terranav_jax.env.terrain import World
+
+    hf, obs0, pos, R = _worlds((85, 86, 87, 88), tilt=10.0)
+    cfg = SensorConfig.make(("depth", "points", "laser"))
+    cfg = dataclasses.replace(cfg, depth=dataclasses.replace(cfg.depth, height=50, width=50))
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    for slots in ((0, 1, 6, 7), (0, 6)):  # more slots than the cloud samples (3), and fewer
+        obs = obs0.replace(active=obs0.active & jnp.isin(jnp.arange(len(KINDS)), jnp.array(slots)))
+        assert np.asarray(obs.active).any()
+        assert cfg.for_slots(slots).depth.obstacle_kinds == tuple(KINDS[i] for i in slots)
+        worlds = World(hf=hf, obstacles=obs, start=pos, goal=pos[:, :2], features=None)
+        cut, every = (jax.jit(jax.vmap(make_sense_fn(cfg, s)))(worlds, pos, R, keys) for s in (slots, None))
+        depth = [np.asarray(t.pop("depth")) for t in (cut, every)]
+        chex.assert_trees_all_close(cut, every, atol=1e-5)  # points, mask, laser, d_obs
+        assert np.mean(np.abs(depth[0] - depth[1]) <= 1e-4) >= 0.99
+        assert (depth[1] < 10.0).mean() > 0.2
 
 
 def test_sense_vmapped_shapes_and_no_retrace():

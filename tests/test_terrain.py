@@ -8,9 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from terranav_jax.env import load_scenario, shipped_scenarios
+from terranav_jax.env import load_scenario, make_env, shipped_scenarios
 from terranav_jax.env.model import ModelSpec
-from terranav_jax.env.scenario import to_params
+from terranav_jax.env.scenario import solid_slots, to_params
 from terranav_jax.env.terrain import PITS, generate
 from terranav_jax.env.world import solid_distance
 from terranav_jax.env.world import height_at
@@ -161,3 +161,18 @@ def test_every_shipped_scenario_loads_and_generates():
     for name in names:
         sc, worlds = _batch(name)
         assert np.isfinite(np.asarray(worlds.hf.z)).all(), name
+
+
+def test_scenes_fill_only_their_scenarios_solid_slots():
+    """`scenario.solid_slots` is the set of obstacle slots a scenario's scenes can fill (the
+    env's sensors look at those only): 256 rugged_obstacle worlds fill exactly those slots, a
+    scene without solids none, and a distribution's worlds stay within its own."""
+    sc, worlds = _batch("rugged_obstacle", seed=5, n=256)
+    slots = solid_slots(sc, SPEC.n_cylinders, SPEC.n_boxes)
+    assert slots == (0, 1, 2, 3, 6, 7)  # pillars 1-2 and trunks 0-2 in cylinder slots, boxes 1-2
+    assert tuple(np.nonzero(np.asarray(worlds.obstacles.active).any(0))[0]) == slots
+    assert solid_slots(load_scenario("rugged_open"), SPEC.n_cylinders, SPEC.n_boxes) == ()
+    mix = make_env("train_mixed")
+    assert len(mix.solid_slots) < SPEC.n_obstacles
+    active = np.asarray(jax.jit(jax.vmap(mix.reset))(jax.random.split(jax.random.PRNGKey(6), 64)).info["world"].obstacles.active)
+    assert active.any() and set(np.nonzero(active.any(0))[0]) <= set(mix.solid_slots)

@@ -324,6 +324,20 @@ def has_solids(sc: Scenario) -> bool:
     return any(max(m.pillars.count[1], m.trees.count[1], m.boxes.count[1]) > 0 for m in _ends(sc))
 
 
+def solid_slots(sc: Scenario, n_cylinders: int, n_boxes: int) -> tuple[int, ...]:
+    """The obstacle slots some episode can fill, in slot order (cylinder slots first, then box
+    slots, as `ModelSpec.obstacle_kinds`): `terrain._obstacles` gives pillars, then tree trunks,
+    the first cylinder slots and boxes the first box slots, so a scene fills at most the first
+    max(pillars) + max(trees) cylinder and max(boxes) box slots, over every member of a
+    distribution at either end of its ranges. The env's sensors look at these slots only: the
+    others are inactive in every episode and can hide nothing (the same readings, less work)."""
+    top = lambda rows: max(int(math.floor(float(r[1]) + 1.0 - 1e-4)) for r in rows)  # noqa: E731  (terrain's count)
+    ends = _ends(sc)
+    n_cyl = min(n_cylinders, top(m.pillars.count for m in ends) + top(m.trees.count for m in ends))
+    n_box = min(n_boxes, top(m.boxes.count for m in ends))
+    return tuple(range(n_cyl)) + tuple(range(n_cylinders, n_cylinders + n_box))
+
+
 def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 

@@ -27,7 +27,7 @@ from terranav_jax.env import contact
 from terranav_jax.env import model as vehicle
 from terranav_jax.env.rewards import RewardConfig, add_overturn_penalty, add_pit_shaping, pit_distance, reward_terms
 from terranav_jax.env.distribution import ScenarioSpace, nominal_params, sample_params, to_space
-from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, has_solids, to_params
+from terranav_jax.env.scenario import Scenario, ScenarioParams, has_flat_terrain, has_solids, solid_slots, to_params
 from terranav_jax.env.sensors.collision import reading_range
 from terranav_jax.env.terrain import World, generate
 from terranav_jax.env.world import height_at
@@ -190,8 +190,12 @@ class UGVEnv:
         if has_flat_terrain(scenario):
             sensed = sensed.on_flat_terrain()
         self.sensors = sensed
-        self.solids = has_solids(scenario)  # False: every obstacle slot is inactive, sensed as none
-        self._sense = sensors.make_sense_fn(sensed, solids=self.solids)
+        # the obstacle slots some episode can fill; the sensors look at those only (none: no solids)
+        spec = config.model
+        self.solid_slots = solid_slots(scenario, spec.n_cylinders, spec.n_boxes)
+        self.solids = has_solids(scenario)
+        self._sense = sensors.make_sense_fn(
+            sensed, slots=None if len(self.solid_slots) == spec.n_obstacles else self.solid_slots)
 
     # ------------------------------------------------------------ sizes
     @property
@@ -228,8 +232,9 @@ class UGVEnv:
     def reset(self, key, params: ScenarioSpace | ScenarioParams | None = None) -> State:
         """A fresh episode of `key`: exactly the scene of a ScenarioParams, or one drawn from a
         ScenarioSpace (default: the env's `params`, kept as constants of the program). Params of
-        another scenario must keep its static traits: an env whose scenario has no solids
-        (`solids` False) senses none, and one without relief casts its cameras at the plane."""
+        another scenario must keep its static traits: an env senses only the obstacle slots its
+        scenario can fill (`solid_slots`; none when `solids` is False), and one without relief
+        casts its cameras at the plane."""
         if params is None or params is self.params:
             return _reset_own(self, key)
         return _reset_with(self, key, params)

@@ -5,6 +5,9 @@ vmappable (the heavy ones batch themselves in cache-sized chunks under vmap), an
 float32. `sense` is the per-step entry point; see each module's docstring for conventions.
 """
 
+import jax
+import numpy as np
+
 from terranav_jax.env.sensors.camera import (
     CAMERA_POS,
     CAMERA_ROT,
@@ -51,11 +54,23 @@ __all__ = [
 ]
 
 
-def make_sense_fn(cfg: SensorConfig, solids: bool = True):
+def make_sense_fn(cfg: SensorConfig, slots=None):
     """The env's per-step hook: (world, chassis_pos, chassis_xmat, key) -> `sense` dict.
-    ``solids=False`` (worlds whose obstacle slots are all inactive) senses without the slots:
-    the same readings without the per-pixel and per-point work on inactive solids."""
-    return lambda world, pos, rot, key: sense(cfg, world.hf, world.obstacles if solids else None, pos, rot, key)
+    ``slots``: the obstacle slots that can hold a solid (`scenario.solid_slots`; None: all of
+    them). The others are inactive in every world, so the hook senses without them: the same
+    readings without their per-pixel and per-point work; with no slot at all it senses no
+    obstacles."""
+    if slots is None:
+        return lambda world, pos, rot, key: sense(cfg, world.hf, world.obstacles, pos, rot, key)
+    if len(slots) == 0:
+        return lambda world, pos, rot, key: sense(cfg, world.hf, None, pos, rot, key)
+    idx = np.asarray(slots, np.int32)
+    cut = cfg.for_slots(tuple(int(i) for i in slots))
+
+    def sense_slots(world, pos, rot, key):
+        return sense(cut, world.hf, jax.tree.map(lambda a: a[idx], world.obstacles), pos, rot, key)
+
+    return sense_slots
 
 
 __all__.append("make_sense_fn")

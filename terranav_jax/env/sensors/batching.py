@@ -68,12 +68,20 @@ def broadcast_unbatched(args, in_batched, axis_size):
     return jax.tree.map(lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + jnp.shape(x)), args, in_batched)
 
 
-def staged_vmap(stages):
+def staged_vmap(stages, order=None):
     """Compose per-env stages ``[(fn, chunk), ...]``: stage i's outputs (a tuple) are stage
     i+1's arguments. Unbatched calls run the stages in turn; under `jax.vmap` each stage runs
     over the whole batch, in chunks of ``chunk`` envs (lax.map) or, for chunk None, as one
     plain vmap (better for long loops over small per-env arrays, e.g. FPS). A stage
-    ``(fn, chunk, True)`` takes a batch itself (a chunk at a time; one env is a batch of one)."""
+    ``(fn, chunk, True)`` takes a batch itself (a chunk at a time; one env is a batch of one).
+
+    ``order``: a per-env function of the arguments giving an int32 rank. Under `jax.vmap`, when
+    some stage runs in more than one chunk, the envs are sorted by rank (a stable sort) before
+    the stages and put back in their order after them, so that envs of equal rank share chunks:
+    a batched stage that skips work its chunk does not need (`outliers.mean_knn_structured`)
+    then skips it for whole chunks instead of doing it for every chunk that holds one env in
+    need. Per-env results do not depend on the chunk an env lands in, so the outputs are the
+    unsorted ones (test)."""
 
     def run(*args):
         for fn, _, *batched in stages:
@@ -87,12 +95,20 @@ def staged_vmap(stages):
     @f.def_vmap
     def _rule(axis_size, in_batched, *args):
         args = tuple(broadcast_unbatched(list(args), in_batched, axis_size))
+        sort = order is not None and any(chunk is not None and chunk_size(chunk, axis_size) < axis_size
+                                         for chunk, *_ in (s[1:] for s in stages))
+        if sort:
+            perm = jnp.argsort(jax.vmap(order)(*args), stable=True)
+            args = jax.tree.map(lambda x: x[perm], args)
         for fn, chunk, *batched in stages:
             batched = bool(batched and batched[0])
             if chunk is None:
                 args = fn(*args) if batched else jax.vmap(fn)(*args)
             else:
                 args = map_in_chunks(fn, args, chunk, batched)
+        if sort:
+            back = jnp.argsort(perm)
+            args = jax.tree.map(lambda y: y[back], args)
         return args, jax.tree.map(lambda _: True, args)
 
     return f

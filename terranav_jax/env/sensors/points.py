@@ -263,6 +263,24 @@ def _stage_select(cfg, P, keep, scale):
     return P[idx].astype(jnp.float32), jnp.arange(cfg.n_points) < n_valid
 
 
+def solid_rank(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key):
+    """How many of the slots `map_points` samples have surface points in or near the crop box
+    (before map noise, whether or not under the terrain). Only the order in which the envs are chunked
+    (`staged_vmap`): envs with solids in view share chunks, and the others skip the obstacle
+    queries together. A wrong rank costs time, never numbers."""
+    if obstacles is None:
+        return jnp.zeros((), jnp.int32)
+    R = jnp.asarray(chassis_xmat, jnp.float32).reshape(3, 3)
+    pos = jnp.asarray(chassis_pos, jnp.float32)
+    head = R[:2, 0] * jax.lax.rsqrt(jnp.maximum(R[0, 0] ** 2 + R[1, 0] ** 2, 1e-12))
+    op, o_ok = obstacle_surface_points(cfg, obstacles, nearest_slots(cfg, obstacles, pos[:2] + cfg.box_forward * head))
+    d = op - pos
+    local = jnp.stack([d[:, 0] * R[0, k] + d[:, 1] * R[1, k] + d[:, 2] * R[2, k] for k in range(3)], -1)
+    near_box = jnp.asarray(cfg.box, jnp.float32) + 3.0 * cfg.map_noise  # points the noise may move in
+    inside = o_ok & jnp.all(jnp.abs(local - cfg.box_centre) <= near_box, -1)
+    return jnp.sum(jnp.any(inside.reshape(-1, cfg.obstacle_points), -1)).astype(jnp.int32)
+
+
 _FNS: dict = {}
 
 
@@ -282,13 +300,16 @@ def local_points(cfg: PointConfig, hf, obstacles, chassis_pos, chassis_xmat, key
     heading frame (`heading_matrix`); everything downstream (crop box, lattice) works in it.
 
     Jittable; under `jax.vmap` the map + SOR stage walks the batch in chunks of
-    ``cfg.env_chunk`` envs and the selection in chunks of ``cfg.select_chunk`` (cache-sized).
+    ``cfg.env_chunk`` envs and the selection in chunks of ``cfg.select_chunk`` (cache-sized),
+    the envs sorted by `solid_rank` so that those with solids in view share chunks (the same
+    points and masks, in the batch's order).
     """
     fn = _FNS.get(cfg)
     if fn is None:
         fn = _FNS[cfg] = staged_vmap(
             [(lambda *a: _stage_sor_batch(cfg, *a), cfg.env_chunk, True),
-             (lambda *a: _stage_select(cfg, *a), cfg.select_chunk)]
+             (lambda *a: _stage_select(cfg, *a), cfg.select_chunk)],
+            order=lambda *a: solid_rank(cfg, *a),
         )
     xmat = jnp.asarray(chassis_xmat, jnp.float32)
     if cfg.frame == "heading":

@@ -85,6 +85,17 @@ class SensorConfig:
         r = min(float(max_range), self.collision.max_range)
         return dataclasses.replace(self, collision=dataclasses.replace(self.collision, max_range=r))
 
+    def for_slots(self, slots) -> "SensorConfig":
+        """The same sensors for worlds cut to the obstacle slots ``slots`` (indices into the slot
+        kinds): each camera's and the laser's static kinds keep those slots' entries."""
+        def cut(c):
+            if c is None or c.obstacle_kinds is None:
+                return c
+            return dataclasses.replace(c, obstacle_kinds=tuple(c.obstacle_kinds[i] for i in slots))
+
+        return dataclasses.replace(self, depth=cut(self.depth), rgb=cut(self.rgb), laser=cut(self.laser),
+                                   collision=cut(self.collision))
+
     def on_flat_terrain(self) -> "SensorConfig":
         """The same sensors with every camera (depth, rgb, collision) on the exact ray-plane
         caster, for worlds whose height field is flat (`scenario.has_flat_terrain`); the same
