@@ -117,6 +117,46 @@ def test_mjx_matches_native_mujoco_for_two_seconds(rugged_env, wheel_contact):
     assert state.data._impl.contact.dist.shape[0] == 4 * per_wheel
 
 
+def test_wheel_contact_is_chosen_per_thread():
+    """Two threads in interleaved `wheel_contact` blocks (as the trainer traces stages and
+    restarts side by side) each size their contacts with their own collider, while the other's
+    block opens and after it closes; outside any block MJX's own is used."""
+    import threading
+
+    import mujoco
+    from mujoco import mjx
+
+    from terranav_jax.env import contact
+    from terranav_jax.env.model import ModelSpec, load_model
+
+    m = load_model(ModelSpec())
+    ncon = lambda: mjx.put_data(m, mujoco.MjData(m), impl="jax")._impl.ncon  # noqa: E731
+    entered, other_inside, left = threading.Event(), threading.Event(), threading.Event()
+    seen = {}
+
+    def first():  # opens "mjx2", reads while the other's "closest" block is open, leaves first
+        with contact.wheel_contact("mjx2"):
+            entered.set()
+            other_inside.wait(10)
+            seen["mjx2 while the other is inside"] = ncon()
+        left.set()
+
+    def second():
+        entered.wait(10)
+        with contact.wheel_contact("closest"):
+            other_inside.set()
+            left.wait(10)
+            seen["closest after the other left"] = ncon()
+
+    threads = [threading.Thread(target=f) for f in (first, second)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert seen == {"mjx2 while the other is inside": 8, "closest after the other left": 4}  # 4 wheels x 2, x 1
+    assert ncon() == 16  # MJX's own: 4 wheels x 4
+
+
 def test_mjx2_is_mjx_s_collider_cut_to_two_contacts_a_wheel(rugged_env):
     """`wheel_contact="mjx2"` gives exactly the first two of MJX's four contacts a wheel (distance,
     position, frame) in every state; where no wheel has more than two in contact, the physics

@@ -23,25 +23,31 @@ episodes; docs/experiments.md, 2026-12-16), and the shipped policy overturns 3x 
 its contacts are not MJX's (nor native MuJoCo's, which also collides prisms).
 
 MJX reads its collision table (a process-wide registry) when it sizes a Data's contacts
-(`put_data`) and when it traces a step, so `wheel_contact(kind)` sets the (HFIELD, SPHERE)
-entry only while such a block runs; `UGVEnv` wraps both, so envs with any of the choices can
-live in one process.
+(`put_data`) and when it traces a step. This module puts one entry there for the (HFIELD,
+SPHERE) pair, a dispatcher that runs the collider chosen by the calling thread's innermost
+`wheel_contact(kind)` block (MJX's own outside any block); `UGVEnv` wraps both in such a block.
+The choice is per thread because tracing runs in the thread that calls a jitted function and
+the trainer traces stages and restarts side by side in threads: a process-wide switch set and
+restored by each block let one thread's exit hand another thread, still tracing, MJX's own
+collider (a carry of 8 contacts came back as 16). Envs with any of the choices can live in one
+process, in any threads.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import jax
 import jax.numpy as jnp
 from mujoco.mjx._src import collision_driver, math
-from mujoco.mjx._src.collision_convex import _hfield_collision, _manifold_points, _sphere_convex, collider
+from mujoco.mjx._src.collision_convex import _hfield_collision, _manifold_points, _sphere_convex, collider, hfield_sphere
 from mujoco.mjx._src.types import GeomType
 
 NCON = 1  # contacts per sphere-hfield pair
 KINDS = ("mjx", "mjx2", "closest")
 _PAIR = (GeomType.HFIELD, GeomType.SPHERE)
-_MJX_OWN = collision_driver._COLLISION_FUNC[_PAIR]  # MJX's own, as imported
+_MJX_OWN = hfield_sphere  # MJX's own (its registry's entry for the pair before this module's)
 
 
 def _closest_on_triangle(p, a, b, c):
@@ -131,17 +137,42 @@ def hfield_sphere_mjx2(h, s, subgrid_size):
 _COLLIDERS = {"mjx": _MJX_OWN, "mjx2": hfield_sphere_mjx2, "closest": hfield_sphere_closest}
 
 
+class _ThreadCollider:
+    """The registry's (HFIELD, SPHERE) entry: the calling thread's chosen collider (MJX's own
+    when it chose none), its `ncon` too, which MJX reads when it sizes contacts."""
+
+    def __init__(self):
+        self._local = threading.local()
+
+    def current(self):
+        return getattr(self._local, "func", _MJX_OWN)
+
+    def choose(self, func):
+        self._local.func = func
+
+    @property
+    def ncon(self):
+        return self.current().ncon
+
+    def __call__(self, *args, **kwargs):
+        return self.current()(*args, **kwargs)
+
+
+_DISPATCH = _ThreadCollider()
+collision_driver._COLLISION_FUNC[_PAIR] = _DISPATCH
+
+
 @contextlib.contextmanager
 def wheel_contact(kind: str):
-    """MJX's sphere-hfield collider is `kind` (one of KINDS) inside the block."""
+    """MJX's sphere-hfield collider is `kind` (one of KINDS) inside the block, in this thread."""
     if kind not in KINDS:
         raise ValueError(f"wheel_contact must be one of {KINDS}, got {kind!r}")
-    old = collision_driver._COLLISION_FUNC[_PAIR]
-    collision_driver._COLLISION_FUNC[_PAIR] = _COLLIDERS[kind]
+    old = _DISPATCH.current()
+    _DISPATCH.choose(_COLLIDERS[kind])
     try:
         yield
     finally:
-        collision_driver._COLLISION_FUNC[_PAIR] = old
+        _DISPATCH.choose(old)
 
 
 __all__ = ["KINDS", "NCON", "hfield_sphere_closest", "hfield_sphere_mjx2", "wheel_contact"]
